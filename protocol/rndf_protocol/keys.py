@@ -1,0 +1,40 @@
+"""Key expressions: queryables `rndf/<service>/<verb>`, health, liveliness, publications."""
+
+from __future__ import annotations
+
+PREFIX = "rndf"
+SERVICES: tuple[str, ...] = ("perception", "descriptor", "solver", "grasp", "planner", "sim")
+
+VERBS: dict[str, tuple[str, ...]] = {
+    "perception": ("segment",),
+    "descriptor": ("encode", "descriptors", "localize"),
+    "solver": ("solve", "teach", "tasks"),
+    "grasp": ("propose",),
+    "planner": ("plan", "execute"),
+    "sim": ("reset", "capture", "robot_state", "judge"),
+}
+
+PLACE_POSE = f"{PREFIX}/place_pose"
+ALIVE_ALL = f"{PREFIX}/alive/**"
+
+
+def verb(service: str, name: str) -> str:
+    if service not in VERBS or name not in VERBS[service] + ("health",):
+        raise KeyError(f"no verb {service}/{name}; known: {VERBS.get(service, SERVICES)}")
+    return f"{PREFIX}/{service}/{name}"
+
+
+def health(service: str) -> str:
+    return verb(service, "health")
+
+
+def alive(service: str, instance: str) -> str:
+    return f"{PREFIX}/alive/{service}/{instance}"
+
+
+def parse_alive(key: str) -> tuple[str, str]:
+    """`rndf/alive/<service>/<instance>` -> (service, instance)."""
+    parts = key.split("/")
+    if len(parts) != 4 or parts[:2] != [PREFIX, "alive"]:
+        raise ValueError(f"not a liveliness key: {key!r}")
+    return parts[2], parts[3]

@@ -1,0 +1,362 @@
+"""Typed request/reply messages for every verb, and the place-pose publication.
+
+Conventions: lengths in metres, poses as `Pose` (4x4 homogeneous float64, row-major, in a named
+frame; `world` is the robot base), clouds as (N, 3) float arrays. Array fields declare their
+shape in metadata; the codec checks it. Each reply names the versions it was computed with.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rndf_protocol.errors import InvalidArgument
+
+
+def array(*shape: int | None, dtype: str = "float") -> dict:
+    """Field metadata: expected shape (None = any length) and dtype family."""
+    return {"shape": shape, "dtype": dtype}
+
+
+@dataclass
+class Pose:
+    """A rigid transform as a 4x4 homogeneous matrix, mapping `frame`-child points into `frame`."""
+
+    matrix: np.ndarray = field(metadata=array(4, 4))
+    frame: str = "world"
+
+    def __post_init__(self) -> None:
+        m = np.asarray(self.matrix, dtype=np.float64)
+        if m.shape != (4, 4) or not np.isfinite(m).all():
+            raise InvalidArgument(f"pose: expected a finite 4x4 matrix, got shape {m.shape}")
+        R = m[:3, :3]
+        with np.errstate(all="ignore"):
+            rigid = np.allclose(m[3], [0, 0, 0, 1], atol=1e-6) and np.allclose(R @ R.T, np.eye(3), atol=1e-4) and np.linalg.det(R) > 0
+        if not rigid:
+            raise InvalidArgument("pose: not a rigid transform (rotation must be orthonormal with det +1, last row 0 0 0 1)")
+        self.matrix = m
+
+    @classmethod
+    def identity(cls, frame: str = "world") -> Pose:
+        return cls(np.eye(4), frame)
+
+
+# --- health -------------------------------------------------------------------------------
+
+
+@dataclass
+class HealthRequest:
+    pass
+
+
+@dataclass
+class HealthReply:
+    service: str
+    instance: str
+    version: str
+    uptime_s: float
+    ok: bool = True
+    details: dict[str, str] = field(default_factory=dict)
+
+
+# --- perception ---------------------------------------------------------------------------
+
+
+@dataclass
+class CameraFrame:
+    depth: np.ndarray = field(metadata=array(None, None))  # metres along the optical axis
+    intrinsics: np.ndarray = field(metadata=array(3, 3))
+    T_world_cam: Pose = field(default_factory=Pose.identity)  # OpenCV camera axes
+    segmentation: np.ndarray | None = field(default=None, metadata=array(None, None, dtype="int"))
+
+
+@dataclass
+class SegmentRequest:
+    frames: list[CameraFrame]
+    categories: dict[str, str]  # role ("A"/"B") -> category
+    request_id: str = ""
+
+
+@dataclass
+class SegmentReply:
+    clouds: dict[str, np.ndarray] = field(metadata=array(None, 3))
+    stats: dict[str, float] = field(default_factory=dict)
+
+
+# --- descriptor ---------------------------------------------------------------------------
+
+
+@dataclass
+class EncodeRequest:
+    category: str
+    points: np.ndarray = field(metadata=array(None, 3))
+
+
+@dataclass
+class EncodeReply:
+    latent: np.ndarray = field(metadata=array(None, 3))
+    centre: np.ndarray = field(metadata=array(3))
+    model_version: str = ""
+
+
+@dataclass
+class DescriptorsRequest:
+    category: str
+    points: np.ndarray = field(metadata=array(None, 3))
+    queries: np.ndarray = field(metadata=array(None, 3))
+
+
+@dataclass
+class DescriptorsReply:
+    descriptors: np.ndarray = field(metadata=array(None, None))
+    model_version: str = ""
+
+
+@dataclass
+class LocalizeRequest:
+    """Find poses T such that descriptors of the cloud at T @ query_points match the target."""
+
+    category: str
+    points: np.ndarray = field(metadata=array(None, 3))
+    query_points: np.ndarray = field(metadata=array(None, 3))  # in the reference frame
+    target_descriptors: np.ndarray = field(metadata=array(None, None))
+    reference: Pose | None = None  # seeds the search near this pose when given
+    starts: int = 0  # 0: the service's default
+    seed: int = 0
+
+
+@dataclass
+class LocalizeReply:
+    poses: np.ndarray = field(metadata=array(None, 4, 4))  # every start, best first
+    losses: np.ndarray = field(metadata=array(None))
+    model_version: str = ""
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+# --- solver -------------------------------------------------------------------------------
+
+
+@dataclass
+class Demo:
+    """One demonstration: clouds in their final relation, and the transform that put B there."""
+
+    cloud_A: np.ndarray = field(metadata=array(None, 3))
+    cloud_B: np.ndarray = field(metadata=array(None, 3))  # B in its *start* pose
+    T_B: Pose = field(default_factory=Pose.identity)  # start -> final pose of B
+    keypoint: np.ndarray | None = field(default=None, metadata=array(3))  # x_AB, on one demo
+
+
+@dataclass
+class SolveRequest:
+    task: str
+    clouds: dict[str, np.ndarray] = field(metadata=array(None, 3))  # "A", "B" in `frame`
+    frame: str = "world"
+    request_id: str = ""
+    grasp: Pose | None = None  # gripper pose on B; when given, the reply has the place pose
+    solutions: int = 3
+
+
+@dataclass
+class Solution:
+    T_B: Pose
+    score: float
+
+
+@dataclass
+class SolveReply:
+    T_B: Pose
+    solutions: list[Solution]
+    scores: dict[str, float]
+    timings: dict[str, float]
+    task_version: str
+    model_version: str
+    request_id: str = ""
+    place_pose: Pose | None = None
+
+
+@dataclass
+class TeachRequest:
+    task: str
+    categories: dict[str, str]  # "A"/"B" -> category
+    demos: list[Demo]
+
+
+@dataclass
+class TeachReply:
+    task: str
+    version: str
+
+
+@dataclass
+class TasksRequest:
+    pass
+
+
+@dataclass
+class TaskInfo:
+    name: str
+    version: str
+    categories: dict[str, str]
+
+
+@dataclass
+class TasksReply:
+    tasks: list[TaskInfo]
+
+
+@dataclass
+class PlacePose:
+    """Published on `rndf/place_pose` after every solve."""
+
+    task: str
+    T_B: Pose
+    frame: str
+    request_id: str
+    stamp: float
+    task_version: str
+    model_version: str
+    place_pose: Pose | None = None
+
+
+# --- grasp --------------------------------------------------------------------------------
+
+
+@dataclass
+class GraspRequest:
+    cloud: np.ndarray = field(metadata=array(None, 3))  # the object to grasp
+    obstacles: np.ndarray | None = field(default=None, metadata=array(None, 3))
+    count: int = 10
+
+
+@dataclass
+class Grasp:
+    pose: Pose
+    width: float
+    score: float
+
+
+@dataclass
+class GraspReply:
+    grasps: list[Grasp]
+
+
+# --- planner ------------------------------------------------------------------------------
+
+
+@dataclass
+class PlanRequest:
+    start: np.ndarray = field(metadata=array(7))  # joint positions, rad
+    waypoints: list[Pose]  # gripper poses to pass through, in order
+    obstacles: np.ndarray | None = field(default=None, metadata=array(None, 3))
+
+
+@dataclass
+class Trajectory:
+    times: np.ndarray = field(metadata=array(None))
+    positions: np.ndarray = field(metadata=array(None, 7))
+    gripper: np.ndarray = field(metadata=array(None))  # opening width, m
+
+
+@dataclass
+class PlanReply:
+    trajectory: Trajectory
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class ExecuteRequest:
+    trajectory: Trajectory
+
+
+@dataclass
+class ExecuteReply:
+    ok: bool
+    message: str = ""
+    final_positions: np.ndarray | None = field(default=None, metadata=array(7))
+
+
+# --- sim (the stand-in for robot + cameras) -------------------------------------------------
+
+
+@dataclass
+class ObjectSpec:
+    category: str
+    instance: int = -1  # procedural id; -1 with `mesh_path` for a user's mesh
+    mesh_path: str = ""
+    pose: Pose = field(default_factory=Pose.identity)
+    fixed: bool = False
+
+
+@dataclass
+class ResetRequest:
+    objects: dict[str, ObjectSpec]  # role -> object
+    seed: int = 0
+
+
+@dataclass
+class ResetReply:
+    poses: dict[str, Pose]
+
+
+@dataclass
+class CaptureRequest:
+    cameras: int = 4
+    depth_noise_m: float = 0.0
+
+
+@dataclass
+class CaptureReply:
+    frames: list[CameraFrame]
+    roles: dict[str, int]  # role -> segmentation id
+
+
+@dataclass
+class RobotStateRequest:
+    pass
+
+
+@dataclass
+class RobotStateReply:
+    positions: np.ndarray = field(metadata=array(7))
+    gripper_width: float = 0.0
+    T_world_base: Pose = field(default_factory=Pose.identity)
+
+
+@dataclass
+class JudgeRequest:
+    task: str
+
+
+@dataclass
+class JudgeReply:
+    success: bool
+    reason: str
+    checks: dict[str, bool] = field(default_factory=dict)
+
+
+# --- errors ---------------------------------------------------------------------------------
+
+
+@dataclass
+class ErrorReply:
+    code: str
+    message: str
+
+
+REQUEST_TYPES: dict[str, type] = {
+    "perception/segment": SegmentRequest,
+    "descriptor/encode": EncodeRequest,
+    "descriptor/descriptors": DescriptorsRequest,
+    "descriptor/localize": LocalizeRequest,
+    "solver/solve": SolveRequest,
+    "solver/teach": TeachRequest,
+    "solver/tasks": TasksRequest,
+    "grasp/propose": GraspRequest,
+    "planner/plan": PlanRequest,
+    "planner/execute": ExecuteRequest,
+    "sim/reset": ResetRequest,
+    "sim/capture": CaptureRequest,
+    "sim/robot_state": RobotStateRequest,
+    "sim/judge": JudgeRequest,
+}

@@ -1,0 +1,31 @@
+"""A Zenoh router in Python (`mode: router`, loopback, multicast scouting off): the local stand-in
+for the `eclipse/zenoh` router container. `python -m rndf_protocol.router --listen tcp/127.0.0.1:7447`"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+
+from rndf_protocol.logs import setup_logging
+from rndf_protocol.transport import SessionConfig, open_session
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--listen", action="append", default=None, help="endpoint(s), default tcp/127.0.0.1:7447")
+    parser.add_argument("--config", default=None, help="a zenoh JSON5 config file (overrides --listen)")
+    args = parser.parse_args(argv)
+    log = setup_logging("router")
+    listen = tuple(args.listen or ["tcp/127.0.0.1:7447"])
+    session = open_session(SessionConfig(mode="router", connect=(), listen=listen, config_file=args.config))
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    log.info("router listening", extra={"listen": list(listen)})
+    stop.wait()
+    session.close()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,24 @@
+"""Configuration of the descriptor service."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from rndf_protocol.config import ServiceConfig
+
+
+@dataclass(frozen=True)
+class DescriptorConfig(ServiceConfig):
+    device: str = "auto"  # auto | cpu | cuda
+    weights: str = ""  # a .safetensors path; empty = every file shipped in rndf_descriptor/weights/
+    points: int = 256  # cloud size after density normalisation, as in training
+    threads: int = 2
+    min_points: int = 32  # fewer points than this cannot describe a shape
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ValueError(f"DescriptorConfig.device: must be auto, cpu or cuda, got {self.device!r}")
+        for name in ("points", "threads", "min_points"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"DescriptorConfig.{name}: must be at least 1, got {getattr(self, name)}")

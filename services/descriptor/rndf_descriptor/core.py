@@ -1,0 +1,81 @@
+"""The descriptor service's compute: protocol messages in, protocol messages out, no Zenoh.
+
+One NDF per category (or one shared model that lists several categories in its metadata).
+Every cloud is density-normalised exactly as in training before it is encoded.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from rndf_protocol.errors import InvalidArgument, Unavailable
+from rndf_protocol.messages import DescriptorsReply, DescriptorsRequest, EncodeReply, EncodeRequest
+
+from rndf_descriptor.density import normalize_density
+from rndf_descriptor.model import NDF, Latent
+from rndf_descriptor.weights import WEIGHTS_DIR, load_weights
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise Unavailable("device 'cuda' requested but no CUDA device is visible")
+    return torch.device(name)
+
+
+class DescriptorCore:
+    def __init__(self, weights: str | Path = "", device: str = "auto", points: int = 256, min_points: int = 32) -> None:
+        self.device = resolve_device(device)
+        self.points = points
+        self.min_points = min_points
+        files = [Path(weights)] if weights else sorted(WEIGHTS_DIR.glob("*.safetensors"))
+        self.models: dict[str, tuple[NDF, str]] = {}
+        for f in files:
+            model, meta = load_weights(f, self.device)
+            for category in meta["info"].get("training", {}).get("categories", []):
+                self.models.setdefault(category, (model, meta["version"]))
+
+    @property
+    def categories(self) -> list[str]:
+        return sorted(self.models)
+
+    def model(self, category: str) -> tuple[NDF, str]:
+        if category not in self.models:
+            if not self.models:
+                raise Unavailable("no NDF weights are installed: train them with `rndf train ndf`")
+            raise InvalidArgument(f"category: unknown {category!r}; this service knows {', '.join(self.categories)}")
+        return self.models[category]
+
+    def prepare(self, points: np.ndarray) -> torch.Tensor:
+        """Validate and density-normalise one cloud -> (1, P, 3) tensor on the device."""
+        points = np.asarray(points)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise InvalidArgument(f"points: expected shape (N, 3), got {points.shape}")
+        if len(points) < self.min_points:
+            raise InvalidArgument(f"points: {len(points)} points, at least {self.min_points} are needed")
+        if not np.isfinite(points).all():
+            raise InvalidArgument("points: contains NaN or infinite values")
+        extent = float(np.ptp(points, axis=0).max())
+        if extent < 1e-3 or extent > 2.0:
+            raise InvalidArgument(f"points: the cloud spans {extent:.4f} m; expected one object in metres (1 mm - 2 m)")
+        return torch.from_numpy(normalize_density(points, self.points))[None].to(self.device)
+
+    @torch.no_grad()
+    def latent(self, category: str, points: np.ndarray) -> tuple[NDF, Latent, str]:
+        model, version = self.model(category)
+        return model, model.encode(self.prepare(points)), version
+
+    def encode(self, req: EncodeRequest) -> EncodeReply:
+        _, latent, version = self.latent(req.category, req.points)
+        return EncodeReply(latent.z[0].cpu().numpy().astype(np.float32), latent.centre[0].cpu().numpy().astype(np.float64), version)
+
+    @torch.no_grad()
+    def descriptors(self, req: DescriptorsRequest) -> DescriptorsReply:
+        if len(req.queries) == 0:
+            raise InvalidArgument("queries: at least one query point is needed")
+        model, latent, version = self.latent(req.category, req.points)
+        q = torch.as_tensor(np.asarray(req.queries, np.float32), device=self.device)[None]
+        return DescriptorsReply(model.descriptors(latent, q)[0].cpu().numpy(), version)

@@ -1,0 +1,188 @@
+"""SE(3)-equivariant neural descriptor field: Vector-Neuron PointNet encoder + SDF decoder.
+
+Shapes follow the Vector Neuron convention: a vector feature is (B, C, 3, ...). Rotation
+equivariance comes from every encoder layer acting on the channel axis only (never mixing the
+xyz axis) and the decoder seeing only rotation-invariant inner products; translation
+equivariance from centring the cloud on its mean. Scale is handled by a fixed unit change
+(`coord_scale`, metres -> model units) and scale augmentation in training, not by invariance.
+
+The descriptor of a query point is the concatenation of the decoder's hidden activations, each
+layer's block L2-normalised so every layer weighs the same.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import Tensor, nn
+
+EPS = 1e-6
+
+
+@dataclass(frozen=True)
+class NDFConfig:
+    edge_channels: int = 32
+    neighbours: int = 16
+    hidden: int = 64
+    encoder_blocks: int = 3
+    latent: int = 128
+    decoder_width: int = 128
+    decoder_blocks: int = 4
+    coord_scale: float = 10.0  # metres -> model units (our objects are 5-30 cm)
+    negative_slope: float = 0.2
+
+    def __post_init__(self) -> None:
+        for name, value in asdict(self).items():
+            if value <= 0:
+                raise ValueError(f"NDFConfig.{name}: must be positive, got {value}")
+
+    @property
+    def descriptor_dim(self) -> int:
+        return self.decoder_width * (self.decoder_blocks + 1)
+
+
+class VNLinear(nn.Module):
+    def __init__(self, c_in: int, c_out: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.randn(c_out, c_in) / c_in**0.5)
+
+    def forward(self, x: Tensor) -> Tensor:  # (B, C_in, 3, ...) -> (B, C_out, 3, ...)
+        return torch.einsum("oi,bi...->bo...", self.weight, x)
+
+
+class VNLeakyReLU(nn.Module):
+    """Leaky ReLU on vectors: the part of x pointing against a learned direction is clipped."""
+
+    def __init__(self, channels: int, negative_slope: float) -> None:
+        super().__init__()
+        self.direction = VNLinear(channels, channels)
+        self.negative_slope = negative_slope
+
+    def forward(self, x: Tensor) -> Tensor:
+        d = self.direction(x)
+        dot = (x * d).sum(2, keepdim=True)
+        d_sq = (d * d).sum(2, keepdim=True)
+        clipped = torch.where(dot >= 0, x, x - dot / (d_sq + EPS) * d)
+        return self.negative_slope * x + (1 - self.negative_slope) * clipped
+
+
+class VNLinearLeakyReLU(nn.Sequential):
+    def __init__(self, c_in: int, c_out: int, negative_slope: float) -> None:
+        super().__init__(VNLinear(c_in, c_out), VNLeakyReLU(c_out, negative_slope))
+
+
+class VNResnetBlock(nn.Module):
+    def __init__(self, c_in: int, c_out: int, negative_slope: float) -> None:
+        super().__init__()
+        self.act0 = VNLeakyReLU(c_in, negative_slope)
+        self.fc0 = VNLinear(c_in, c_out)
+        self.act1 = VNLeakyReLU(c_out, negative_slope)
+        self.fc1 = VNLinear(c_out, c_out)
+        self.shortcut = VNLinear(c_in, c_out) if c_in != c_out else nn.Identity()
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.shortcut(x) + self.fc1(self.act1(self.fc0(self.act0(x))))
+
+
+def knn_edge_features(points: Tensor, k: int) -> Tensor:
+    """(B, N, 3) centred points -> (B, 3, 3, N, k): neighbour - point, point, their cross product.
+
+    Without these local features a VN-PointNet is degenerate (every per-point vector stays
+    parallel to its point and their mean over a centred cloud is zero)."""
+    k = min(k, points.shape[1] - 1)
+    dist = torch.cdist(points, points)
+    idx = dist.topk(k + 1, largest=False).indices[..., 1:]  # (B, N, k), self excluded
+    neighbours = torch.gather(points[:, None].expand(-1, points.shape[1], -1, -1), 2, idx[..., None].expand(-1, -1, -1, 3))
+    centre = points[:, :, None].expand_as(neighbours)
+    edge = neighbours - centre
+    feat = torch.stack([edge, centre, torch.cross(edge, centre, dim=-1)], 1)  # (B, 3, N, k, 3)
+    return feat.permute(0, 1, 4, 2, 3)
+
+
+class VNPointNetEncoder(nn.Module):
+    def __init__(self, cfg: NDFConfig) -> None:
+        super().__init__()
+        s = cfg.negative_slope
+        self.k = cfg.neighbours
+        self.edge = VNLinearLeakyReLU(3, cfg.edge_channels, s)
+        self.lift = VNLinearLeakyReLU(cfg.edge_channels, cfg.hidden, s)
+        self.blocks = nn.ModuleList(VNResnetBlock(2 * cfg.hidden, cfg.hidden, s) for _ in range(cfg.encoder_blocks))
+        self.out = VNLinear(cfg.hidden, cfg.latent)
+
+    def forward(self, points: Tensor) -> Tensor:  # (B, N, 3) centred -> (B, latent, 3)
+        h = self.edge(knn_edge_features(points, self.k)).mean(-1)  # (B, C, 3, N)
+        h = self.lift(h)
+        for block in self.blocks:
+            pooled = h.mean(-1, keepdim=True).expand_as(h)
+            h = block(torch.cat([h, pooled], 1))
+        return self.out(h.mean(-1))
+
+
+class InvariantDecoder(nn.Module):
+    """SDF from rotation-invariant features of (query, latent); exposes its activations."""
+
+    def __init__(self, cfg: NDFConfig) -> None:
+        super().__init__()
+        self.z_dir = VNLinear(cfg.latent, cfg.latent)
+        self.fc_in = nn.Linear(1 + 2 * cfg.latent, cfg.decoder_width)
+        self.blocks = nn.ModuleList(
+            nn.Sequential(
+                nn.ReLU(), nn.Linear(cfg.decoder_width, cfg.decoder_width), nn.ReLU(), nn.Linear(cfg.decoder_width, cfg.decoder_width)
+            )
+            for _ in range(cfg.decoder_blocks)
+        )
+        self.fc_out = nn.Linear(cfg.decoder_width, 1)
+
+    def features(self, z: Tensor, queries: Tensor) -> list[Tensor]:
+        """z (B, C, 3), queries (B, T, 3) centred -> per-layer activations, each (B, T, W)."""
+        qz = torch.einsum("btd,bcd->btc", queries, z)
+        z_inv = (z * self.z_dir(z)).sum(-1)[:, None].expand(-1, queries.shape[1], -1)
+        q_sq = (queries * queries).sum(-1, keepdim=True)
+        h = self.fc_in(torch.cat([q_sq, qz, z_inv], -1))
+        acts = [h]
+        for block in self.blocks:
+            h = h + block(h)
+            acts.append(h)
+        return acts
+
+    def sdf(self, acts: list[Tensor]) -> Tensor:
+        return self.fc_out(torch.relu(acts[-1]))[..., 0]
+
+
+@dataclass
+class Latent:
+    """An encoded cloud: z (B, C, 3) in model units plus the centre (B, 3) in metres."""
+
+    z: Tensor
+    centre: Tensor
+
+
+class NDF(nn.Module):
+    def __init__(self, cfg: NDFConfig = NDFConfig()) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = VNPointNetEncoder(cfg)
+        self.decoder = InvariantDecoder(cfg)
+
+    def encode(self, points: Tensor) -> Latent:
+        """points (B, N, 3) in metres, density-normalised -> Latent."""
+        centre = points.mean(1)
+        return Latent(self.encoder((points - centre[:, None]) * self.cfg.coord_scale), centre)
+
+    def _local(self, latent: Latent, queries: Tensor) -> Tensor:
+        return (queries - latent.centre[:, None]) * self.cfg.coord_scale
+
+    def sdf(self, latent: Latent, queries: Tensor) -> Tensor:
+        """queries (B, T, 3) metres -> (B, T) signed distance in metres."""
+        acts = self.decoder.features(latent.z, self._local(latent, queries))
+        return self.decoder.sdf(acts) / self.cfg.coord_scale
+
+    def descriptors(self, latent: Latent, queries: Tensor) -> Tensor:
+        """queries (B, T, 3) metres -> (B, T, D) descriptors (D = cfg.descriptor_dim)."""
+        acts = self.decoder.features(latent.z, self._local(latent, queries))
+        n = len(acts) ** 0.5
+        return torch.cat([a / (a.norm(dim=-1, keepdim=True) + EPS) / n for a in acts], -1)
+
+    def forward(self, points: Tensor, queries: Tensor) -> Tensor:
+        return self.sdf(self.encode(points), queries)

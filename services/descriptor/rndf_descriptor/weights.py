@@ -1,0 +1,43 @@
+"""Shipped NDF weights: safetensors with the model config and training figures as metadata."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from rndf_descriptor.model import NDF, NDFConfig
+
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+
+
+def save_weights(model: NDF, path: Path, info: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    meta = {"config": json.dumps(asdict(model.cfg)), "info": json.dumps(info)}
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    save_file(tensors, str(tmp), metadata=meta)
+    os.replace(tmp, path)
+
+
+def load_weights(path: Path, device: str | torch.device = "cpu") -> tuple[NDF, dict]:
+    """-> (model in eval mode, metadata incl. `version` = name + content hash)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"NDF weights not found: {path}")
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata() or {}
+    if "config" not in meta:
+        raise ValueError(f"{path}: not an rndf NDF weights file (no config metadata)")
+    model = NDF(NDFConfig(**json.loads(meta["config"])))
+    model.load_state_dict(load_file(str(path)))
+    model.to(device).eval()
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
+    return model, {"version": f"{path.stem}@{digest}", "info": json.loads(meta.get("info", "{}"))}

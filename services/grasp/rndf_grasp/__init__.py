@@ -1,0 +1,3 @@
+"""rndf-grasp service."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,12 @@
+"""Configuration of the grasp service."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from rndf_protocol.config import ServiceConfig
+
+
+@dataclass(frozen=True)
+class GraspConfig(ServiceConfig):
+    """The shared fields only, until this service's compute lands."""

@@ -1,0 +1,24 @@
+"""rndf-grasp: the transport shell (its compute lands with the issue named in each verb)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rndf_protocol.config import load_service_config
+from rndf_protocol.messages import GraspRequest
+from rndf_protocol.transport import run_service, unimplemented
+
+from rndf_grasp import __version__
+from rndf_grasp.config import GraspConfig
+
+
+def main(argv: list[str] | None = None) -> None:
+    cfg = load_service_config(GraspConfig, "grasp", Path(__file__).with_name("config.toml"), argv)
+    verbs = {
+        "propose": (GraspRequest, unimplemented("grasp/propose", issue=7)),
+    }
+    run_service("grasp", __version__, verbs, workers=cfg.workers)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,24 @@
+"""rndf-perception: the transport shell (its compute lands with the issue named in each verb)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rndf_protocol.config import load_service_config
+from rndf_protocol.messages import SegmentRequest
+from rndf_protocol.transport import run_service, unimplemented
+
+from rndf_perception import __version__
+from rndf_perception.config import PerceptionConfig
+
+
+def main(argv: list[str] | None = None) -> None:
+    cfg = load_service_config(PerceptionConfig, "perception", Path(__file__).with_name("config.toml"), argv)
+    verbs = {
+        "segment": (SegmentRequest, unimplemented("perception/segment", issue=7)),
+    }
+    run_service("perception", __version__, verbs, workers=cfg.workers)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,3 @@
+"""rndf-planner service."""
+
+__version__ = "0.1.0"

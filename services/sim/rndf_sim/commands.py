@@ -1,0 +1,53 @@
+"""`rndf dataset` (NDF training data) and `rndf objects` (the contact sheet)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+
+def _dataset(args: argparse.Namespace) -> int:
+    from rndf_sim.dataset import DatasetSpec, generate
+
+    spec = DatasetSpec(
+        category=args.category,
+        samples=args.samples,
+        out_dir=Path(args.out),
+        mesh_dir=Path(args.meshes) if args.meshes else None,
+        procedural=not args.meshes_only,
+        split=args.split,
+        seed=args.seed,
+    )
+    start = time.time()
+    paths = generate(spec, workers=args.workers)
+    minutes = (time.time() - start) / 60
+    print(json.dumps({"shards": len(paths), "samples": args.samples, "minutes": round(minutes, 2), "out": str(paths[0].parent)}))
+    return 0
+
+
+def _objects(args: argparse.Namespace) -> int:
+    from rndf_sim.contact_sheet import contact_sheet
+
+    print(contact_sheet(Path(args.out), per_category=args.per_category))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from rndf_sim.objects import CATEGORIES, SPLITS
+
+    ds = sub.add_parser("dataset", help="render NDF training data (clouds + SDF samples) into shards")
+    ds.add_argument("--category", required=True, choices=CATEGORIES)
+    ds.add_argument("--samples", type=int, required=True)
+    ds.add_argument("--split", default="train", choices=list(SPLITS))
+    ds.add_argument("--out", default="data/ndf")
+    ds.add_argument("--meshes", default=None, help="a directory of your own meshes of this category")
+    ds.add_argument("--meshes-only", action="store_true", help="use only --meshes, no procedural instances")
+    ds.add_argument("--workers", type=int, default=2)
+    ds.add_argument("--seed", type=int, default=0)
+    ds.set_defaults(func=_dataset)
+    ob = sub.add_parser("objects", help="draw the contact sheet of procedural instances")
+    ob.add_argument("--out", default="docs/objects.png")
+    ob.add_argument("--per-category", type=int, default=8)
+    ob.set_defaults(func=_objects)

@@ -1,0 +1,27 @@
+"""rndf-sim: the simulated robot + cameras, speaking the keys a real driver would."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rndf_protocol.config import load_service_config
+from rndf_protocol.messages import CaptureRequest, JudgeRequest, ResetRequest, RobotStateRequest
+from rndf_protocol.transport import run_service, unimplemented
+
+from rndf_sim import __version__
+from rndf_sim.config import SimConfig
+
+
+def main(argv: list[str] | None = None) -> None:
+    cfg = load_service_config(SimConfig, "sim", Path(__file__).with_name("config.toml"), argv)
+    verbs = {
+        "reset": (ResetRequest, unimplemented("sim/reset", issue=3)),
+        "capture": (CaptureRequest, unimplemented("sim/capture", issue=3)),
+        "robot_state": (RobotStateRequest, unimplemented("sim/robot_state", issue=7)),
+        "judge": (JudgeRequest, unimplemented("sim/judge", issue=6)),
+    }
+    run_service("sim", __version__, verbs, workers=cfg.workers)
+
+
+if __name__ == "__main__":
+    main()

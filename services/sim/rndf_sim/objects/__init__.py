@@ -1,0 +1,100 @@
+"""Object categories: procedural instances and users' own meshes, behind one type.
+
+obj = make_object("mug", 1234)          # deterministic in (category, instance id)
+obj.mesh                                # watertight trimesh, canonical frame (+z up, base at z=0)
+obj.sdf(points)                         # signed distance in metres, negative inside
+obj.keypoints["handle_centre"]          # semantic points used by tasks and checks
+load_mesh_object(path, "mug")           # a user's mesh, repaired and normalised the same way
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+import open3d as o3d
+import trimesh
+
+from rndf_sim.objects import _procedural
+
+CATEGORIES: tuple[str, ...] = ("mug", "bowl", "bottle", "rack", "container")
+# Disjoint instance-id ranges: models train on `train`, evaluation uses `test`, `heldout` is kept
+# for a final check nobody tuned against.
+SPLITS: dict[str, range] = {"train": range(0, 1000), "test": range(1000, 1200), "heldout": range(1200, 1400)}
+
+
+@dataclass
+class ObjectInstance:
+    category: str
+    name: str
+    mesh: trimesh.Trimesh
+    keypoints: dict[str, np.ndarray] = field(default_factory=dict)
+    axes: dict[str, np.ndarray] = field(default_factory=dict)  # unit vectors, canonical frame
+
+    @cached_property
+    def _scene(self) -> o3d.t.geometry.RaycastingScene:
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(
+            o3d.core.Tensor(np.asarray(self.mesh.vertices, np.float32)),
+            o3d.core.Tensor(np.asarray(self.mesh.faces, np.uint32)),
+        )
+        return scene
+
+    def sdf(self, points: np.ndarray) -> np.ndarray:
+        """Exact signed distance to the (watertight) mesh; sign from ray parity, negative inside."""
+        query = o3d.core.Tensor(np.asarray(points, np.float32).reshape(-1, 3))
+        return self._scene.compute_signed_distance(query).numpy().reshape(np.shape(points)[:-1])
+
+    @property
+    def size(self) -> float:
+        return float(np.linalg.norm(self.mesh.extents))
+
+    @property
+    def digest(self) -> str:
+        """Identity of the geometry, used as a cache key for collision decompositions."""
+        h = hashlib.sha1(np.ascontiguousarray(self.mesh.vertices, np.float32).tobytes())
+        h.update(np.ascontiguousarray(self.mesh.faces, np.int64).tobytes())
+        return h.hexdigest()[:16]
+
+
+def _check_category(category: str) -> int:
+    if category not in CATEGORIES:
+        raise ValueError(f"unknown category {category!r}; known: {', '.join(CATEGORIES)}")
+    return CATEGORIES.index(category)
+
+
+def make_object(category: str, instance_id: int) -> ObjectInstance:
+    """The procedural instance `instance_id` of `category` (same id, same object, every time)."""
+    index = _check_category(category)
+    rng = np.random.default_rng([index, int(instance_id), 20261214])
+    solid = _procedural.BUILDERS[category](rng)
+    bbox = np.asarray(solid.manifold.bounding_box()).reshape(2, 3)
+    warp = _procedural.random_warp(rng, float(np.linalg.norm(bbox[1] - bbox[0])))
+    # refine first so the warp bends flat faces instead of only moving their corners
+    warped = solid.manifold.refine_to_length(0.01).warp_batch(warp)
+    mesh_out = warped.to_mesh()
+    mesh = trimesh.Trimesh(np.asarray(mesh_out.vert_properties)[:, :3], np.asarray(mesh_out.tri_verts), process=True)
+    keypoints = {k: warp(v[None])[0] for k, v in solid.keypoints.items()}
+    axes = {}
+    for name, (base, tip) in solid.axes.items():
+        d = warp(tip[None])[0] - warp(base[None])[0]
+        axes[name] = d / np.linalg.norm(d)
+    # the warp may lift the lowest vertex off z=0 by a hair: re-seat the base on the table plane
+    shift = np.array([0.0, 0.0, -mesh.bounds[0, 2]])
+    mesh.apply_translation(shift)
+    keypoints = {k: v + shift for k, v in keypoints.items()}
+    return ObjectInstance(category, f"{category}_{instance_id}", mesh, keypoints, axes)
+
+
+from rndf_sim.objects._user_mesh import load_mesh_directory, load_mesh_object  # noqa: E402
+
+__all__ = [
+    "CATEGORIES",
+    "SPLITS",
+    "ObjectInstance",
+    "load_mesh_directory",
+    "load_mesh_object",
+    "make_object",
+]

@@ -1,0 +1,261 @@
+"""Procedural object categories built with manifold3d (exact booleans, always watertight).
+
+Every builder takes a seeded numpy Generator and returns the solid in its canonical frame
+(base centre at the origin, +z up) together with named keypoints and axes. The variety comes
+from random smooth profiles (straight, tapered, bulging, flared, with or without a foot),
+handles swept along random Bezier curves with elliptical sections, racks with 1-3 pegs of
+random length/height/elevation, and a random smooth warp plus anisotropic scaling on top.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import manifold3d as mf
+import numpy as np
+
+SEGMENTS = 48
+
+
+@dataclass
+class Solid:
+    manifold: mf.Manifold
+    keypoints: dict[str, np.ndarray] = field(default_factory=dict)
+    # directions are stored as (base point, tip point) pairs so the warp moves them correctly
+    axes: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+
+
+def _smooth_noise(rng: np.random.Generator, s: np.ndarray, amplitude: float, knots: int = 5) -> np.ndarray:
+    """A random smooth function of s in [0, 1] (cosine-interpolated knots), zero mean-ish."""
+    values = rng.uniform(-amplitude, amplitude, knots)
+    grid = np.linspace(0.0, 1.0, knots)
+    idx = np.clip(np.searchsorted(grid, s, side="right") - 1, 0, knots - 2)
+    local = (s - grid[idx]) / (grid[idx + 1] - grid[idx])
+    weight = 0.5 - 0.5 * np.cos(np.pi * local)
+    return values[idx] * (1 - weight) + values[idx + 1] * weight
+
+
+def _profile_shape(rng: np.random.Generator, s: np.ndarray) -> np.ndarray:
+    """Relative radius along a revolved body: one of straight/tapered/bulging/flared plus noise."""
+    family = rng.choice(["straight", "tapered", "bulging", "flared"])
+    shape = np.ones_like(s)
+    if family == "tapered":
+        shape += rng.uniform(-0.25, 0.25) * (s - 0.5)
+    elif family == "bulging":
+        shape += rng.uniform(0.05, 0.18) * np.sin(np.pi * s)
+    elif family == "flared":
+        shape += rng.uniform(0.08, 0.25) * np.clip(s - 0.6, 0.0, None) ** 2 / 0.16
+    return shape + _smooth_noise(rng, s, 0.03)
+
+
+def _revolve(contour: np.ndarray) -> mf.Manifold:
+    """Revolve a CCW (radius, height) contour about +z."""
+    return mf.Manifold.revolve(mf.CrossSection([contour]), SEGMENTS)
+
+
+def _hollow_contour(outer_r: np.ndarray, z: np.ndarray, wall: float, floor: float) -> np.ndarray:
+    """A cup-like cross-section: outer wall up, rim, inner wall down to a floor."""
+    inner_mask = z >= floor
+    inner_r = np.maximum(outer_r[inner_mask] - wall, 1e-3)
+    inner_z = z[inner_mask]
+    pts = [[0.0, 0.0]]
+    pts += list(zip(outer_r, z, strict=True))
+    pts += list(zip(inner_r[::-1], inner_z[::-1], strict=True))
+    pts += [[0.0, inner_z[0]]]
+    return np.asarray(pts, dtype=float)
+
+
+def _with_foot(rng: np.random.Generator, r: np.ndarray, z: np.ndarray, height: float) -> np.ndarray:
+    """Optionally inset the lowest part of the profile (a foot ring)."""
+    if rng.random() < 0.5:
+        return r
+    foot_h = rng.uniform(0.04, 0.1) * height
+    inset = rng.uniform(0.05, 0.15)
+    return np.where(z < foot_h, r * (1 - inset), r)
+
+
+def _bezier(p: np.ndarray, n: int) -> np.ndarray:
+    t = np.linspace(0, 1, n)[:, None]
+    return (1 - t) ** 3 * p[0] + 3 * (1 - t) ** 2 * t * p[1] + 3 * (1 - t) * t**2 * p[2] + t**3 * p[3]
+
+
+def _tube(path: np.ndarray, radii: tuple[float, float, float]) -> mf.Manifold:
+    """A swept tube: hulls of consecutive spheroids along the path (elliptical section)."""
+    blob = mf.Manifold.sphere(1.0, 16).scale(radii)
+    links = [
+        mf.Manifold.hull(mf.Manifold.batch_boolean([blob.translate(a), blob.translate(b)], mf.OpType.Add))
+        for a, b in itertools.pairwise(path)
+    ]
+    return mf.Manifold.batch_boolean(links, mf.OpType.Add)
+
+
+def mug(rng: np.random.Generator) -> Solid:
+    height = rng.uniform(0.075, 0.12)
+    radius = rng.uniform(0.032, 0.048)
+    wall = rng.uniform(0.003, 0.006)
+    floor = rng.uniform(0.005, 0.012)
+    z = np.linspace(0.0, height, 24)
+    outer = _with_foot(rng, radius * _profile_shape(rng, z / height), z, height)
+    body = _revolve(_hollow_contour(outer, z, wall, floor))
+
+    # handle: a Bezier from an upper to a lower attachment, bulging outwards; the hole must let a
+    # peg (<= 7 mm radius) through, so its clear span is kept above about 2.4 cm x 1.8 cm
+    z_top = rng.uniform(0.7, 0.9) * height
+    z_bot = rng.uniform(0.12, 0.35) * height
+    thick = rng.uniform(0.006, 0.011)
+    width = rng.uniform(0.008, 0.016)
+    reach = rng.uniform(0.026, 0.042)
+    r_top, r_bot = np.interp([z_top, z_bot], z, outer)
+    lift = rng.uniform(-0.2, 0.35) * (z_top - z_bot)
+    ctrl = np.array(
+        [
+            [r_top - wall, 0, z_top],
+            [r_top + reach * rng.uniform(0.9, 1.4), 0, z_top + lift],
+            [r_bot + reach * rng.uniform(0.9, 1.4), 0, z_bot - 0.3 * lift],
+            [r_bot - wall, 0, z_bot],
+        ]
+    )
+    path = _bezier(ctrl, 14)
+    handle = _tube(path, (thick / 2, width / 2, thick / 2))
+    solid = mf.Manifold.batch_boolean([body, handle], mf.OpType.Add)
+    apex = path[np.argmax(path[:, 0])]
+    z_mid = 0.5 * (z_top + z_bot)
+    body_r_mid = float(np.interp(z_mid, z, outer))
+    hole_centre = np.array([0.5 * (apex[0] - thick / 2 + body_r_mid), 0.0, z_mid])
+    return Solid(
+        solid,
+        keypoints={
+            "handle_centre": hole_centre,
+            "rim_centre": np.array([0.0, 0.0, height]),
+            "base_centre": np.zeros(3),
+            "cavity_bottom": np.array([0.0, 0.0, floor]),
+        },
+        axes={"handle": (np.array([0.0, 0.0, z_mid]), hole_centre), "up": (np.zeros(3), np.array([0, 0, height]))},
+    )
+
+
+def bowl(rng: np.random.Generator) -> Solid:
+    radius = rng.uniform(0.06, 0.095)
+    depth = rng.uniform(0.035, 0.07)
+    wall = rng.uniform(0.003, 0.006)
+    base_r = rng.uniform(0.35, 0.6) * radius
+    power = rng.uniform(0.35, 0.9)
+    z = np.linspace(0.0, depth, 28)
+    s = z / depth
+    outer = base_r + (radius - base_r) * s**power * (1 + _smooth_noise(rng, s, 0.03))
+    outer = _with_foot(rng, outer, z, depth)
+    floor = rng.uniform(0.004, 0.008)
+    solid = _revolve(_hollow_contour(outer, z, wall, floor))
+    return Solid(
+        solid,
+        keypoints={
+            "rim_point": np.array([outer[-1], 0.0, depth]),
+            "rim_centre": np.array([0.0, 0.0, depth]),
+            "base_centre": np.zeros(3),
+            "cavity_bottom": np.array([0.0, 0.0, floor]),
+        },
+        axes={"up": (np.zeros(3), np.array([0, 0, depth]))},
+    )
+
+
+def bottle(rng: np.random.Generator) -> Solid:
+    radius = rng.uniform(0.026, 0.042)
+    height = rng.uniform(0.15, 0.26)
+    shoulder = rng.uniform(0.55, 0.78)
+    neck_r = rng.uniform(0.009, 0.015)
+    neck_len = rng.uniform(0.08, 0.16)
+    z = np.linspace(0.0, height, 40)
+    s = z / height
+    body = radius * _profile_shape(rng, np.clip(s / shoulder, 0, 1))
+    blend = np.clip((s - shoulder) / max(1 - neck_len - shoulder, 0.05), 0, 1)
+    blend = 0.5 - 0.5 * np.cos(np.pi * blend)
+    r = body * (1 - blend) + neck_r * blend
+    r = _with_foot(rng, r, z, height)
+    contour = np.vstack([[0.0, 0.0], np.column_stack([r, z]), [0.0, height]])
+    solid = _revolve(contour)
+    return Solid(
+        solid,
+        keypoints={
+            "base_centre": np.zeros(3),
+            "cap_centre": np.array([0.0, 0.0, height]),
+            "shoulder_point": np.array([float(np.interp(shoulder * height, z, r)), 0.0, shoulder * height]),
+        },
+        axes={"up": (np.zeros(3), np.array([0, 0, height]))},
+    )
+
+
+def rack(rng: np.random.Generator) -> Solid:
+    base_h = rng.uniform(0.01, 0.02)
+    post_h = rng.uniform(0.2, 0.3)
+    post_r = rng.uniform(0.008, 0.014)
+    if rng.random() < 0.5:
+        base = mf.Manifold.cylinder(base_h, rng.uniform(0.06, 0.09), circular_segments=SEGMENTS)
+    else:
+        w = rng.uniform(0.12, 0.17)
+        base = mf.Manifold.cube([w, w * rng.uniform(0.8, 1.2), base_h], center=True).translate([0, 0, base_h / 2])
+    parts = [base, mf.Manifold.cylinder(post_h, post_r, circular_segments=24)]
+    keypoints: dict[str, np.ndarray] = {"base_centre": np.zeros(3), "post_top": np.array([0, 0, post_h])}
+    axes: dict[str, tuple[np.ndarray, np.ndarray]] = {"up": (np.zeros(3), np.array([0, 0, post_h]))}
+    n_pegs = int(rng.integers(1, 4))
+    azimuths = [0.0] + list(rng.uniform(0.6, 1.4, n_pegs - 1) * np.pi * np.array([1, -1])[: n_pegs - 1])
+    for k, azimuth in enumerate(azimuths):
+        length = rng.uniform(0.08, 0.12)
+        peg_r = rng.uniform(0.004, 0.007)
+        elevation = np.deg2rad(rng.uniform(15, 40))
+        root = np.array([0.0, 0.0, rng.uniform(0.55, 0.85) * post_h])
+        direction = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+        tip = root + length * direction
+        parts.append(_tube(np.linspace(root, tip, 2), (peg_r, peg_r, peg_r)))
+        keypoints[f"peg{k}_tip"] = tip
+        keypoints[f"peg{k}_mid"] = root + 0.6 * length * direction
+        axes[f"peg{k}"] = (root, tip)
+    return Solid(mf.Manifold.batch_boolean(parts, mf.OpType.Add), keypoints=keypoints, axes=axes)
+
+
+def container(rng: np.random.Generator) -> Solid:
+    width = rng.uniform(0.13, 0.22)
+    depth = rng.uniform(0.12, 0.2)
+    height = rng.uniform(0.06, 0.12)
+    wall = rng.uniform(0.004, 0.008)
+    corner = rng.uniform(0.0, 0.025)
+    outline = mf.CrossSection.square([width - 2 * corner, depth - 2 * corner], center=True)
+    if corner > 0.003:
+        outline = outline.offset(corner, mf.JoinType.Round, circular_segments=16)
+    else:
+        outline = mf.CrossSection.square([width, depth], center=True)
+    outer = mf.Manifold.extrude(outline, height)
+    cavity = mf.Manifold.extrude(outline.offset(-wall, mf.JoinType.Round, circular_segments=16), height)
+    solid = outer - cavity.translate([0, 0, wall])
+    return Solid(
+        solid,
+        keypoints={
+            "base_centre": np.zeros(3),
+            "floor_centre": np.array([0.0, 0.0, wall]),
+            "rim_centre": np.array([0.0, 0.0, height]),
+            "rim_point": np.array([width / 2, 0.0, height]),
+        },
+        axes={"up": (np.zeros(3), np.array([0, 0, height]))},
+    )
+
+
+BUILDERS = {"mug": mug, "bowl": bowl, "bottle": bottle, "rack": rack, "container": container}
+
+
+def random_warp(rng: np.random.Generator, size: float):
+    """A smooth, small, invertible deformation plus anisotropic scaling (keeps the mesh valid:
+    the displacement gradient stays well below 1, so no face folds over)."""
+    scale = rng.uniform(0.9, 1.1, 3)
+    scale[:2] = scale[:2] / np.sqrt(scale[0] * scale[1]) * rng.uniform(0.95, 1.05)
+    amplitude = rng.uniform(0.0, 0.025) * size
+    freq = rng.uniform(0.6, 1.6, (3, 3)) * np.pi / size
+    phase = rng.uniform(0, 2 * np.pi, 3)
+
+    def warp(p: np.ndarray) -> np.ndarray:
+        p = np.asarray(p, dtype=float)
+        displacement = amplitude * np.sin(p @ freq.T + phase)
+        # keep z=0 on the table: only bend sideways near the base
+        displacement[..., 2] *= np.clip(p[..., 2] / size, 0, 1)
+        return (p + displacement) * scale
+
+    return warp

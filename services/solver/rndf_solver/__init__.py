@@ -1,0 +1,3 @@
+"""rndf-solver service."""
+
+__version__ = "0.1.0"
