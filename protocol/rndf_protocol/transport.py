@@ -157,7 +157,10 @@ def call(session: zenoh.Session, key: str, request: Any, reply_type: type[R], ti
             try:
                 body = decode(err, ErrorReply)
             except InvalidArgument:
-                raise Internal(f"{key}: undecodable error reply ({len(err)} bytes)") from None
+                # not ours: Zenoh itself answers a query that timed out with a plain-text error
+                if time.monotonic() - start >= 0.9 * timeout:
+                    raise DeadlineExceeded(f"{key}: no reply within {timeout:.1f} s") from None
+                raise Internal(f"{key}: {err[:200].decode(errors='replace')}") from None
             raise error_from_code(body.code, body.message)
     except zenoh.ZError as exc:
         raise Unavailable(f"{key}: {exc}") from None

@@ -65,8 +65,9 @@ class DescriptorCore:
 
     @torch.no_grad()
     def latent(self, category: str, points: np.ndarray) -> tuple[NDF, Latent, str]:
+        cloud = self.prepare(points)
         model, version = self.model(category)
-        return model, model.encode(self.prepare(points)), version
+        return model, model.encode(cloud), version
 
     def encode(self, req: EncodeRequest) -> EncodeReply:
         _, latent, version = self.latent(req.category, req.points)

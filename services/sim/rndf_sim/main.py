@@ -10,13 +10,15 @@ from rndf_protocol.transport import run_service, unimplemented
 
 from rndf_sim import __version__
 from rndf_sim.config import SimConfig
+from rndf_sim.core import SimCore
 
 
 def main(argv: list[str] | None = None) -> None:
     cfg = load_service_config(SimConfig, "sim", Path(__file__).with_name("config.toml"), argv)
+    core = SimCore()
     verbs = {
-        "reset": (ResetRequest, unimplemented("sim/reset", issue=3)),
-        "capture": (CaptureRequest, unimplemented("sim/capture", issue=3)),
+        "reset": (ResetRequest, core.reset),
+        "capture": (CaptureRequest, core.capture),
         "robot_state": (RobotStateRequest, unimplemented("sim/robot_state", issue=7)),
         "judge": (JudgeRequest, unimplemented("sim/judge", issue=6)),
     }

@@ -1,0 +1,11 @@
+# rndf-grasp: the wire contract plus this service's own dependencies, nothing else.
+FROM python:3.11-slim
+
+WORKDIR /app
+COPY protocol /app/protocol
+COPY services/grasp /app/services/grasp
+
+RUN pip install --no-cache-dir /app/protocol /app/services/grasp
+ENV RNDF_ZENOH_CONNECT=tcp/router:7447
+HEALTHCHECK --interval=10s --timeout=5s --retries=6 CMD ["python", "-m", "rndf_protocol.health", "grasp"]
+CMD ["rndf-grasp"]

@@ -1,0 +1,221 @@
+"""The simulated world: a table, a Franka Panda with its gripper, objects and 4 RGB-D cameras.
+
+PyBullet in DIRECT mode (no screen). Concave objects collide through a VHACD convex
+decomposition, computed once per geometry and cached on disk (keyed by the mesh's digest). Poses
+cross this module's boundary as 4x4 matrices; PyBullet's xyzw quaternions stay inside.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as pb
+import pybullet_data
+from scipy.spatial.transform import Rotation
+
+from rndf_sim.cameras import CameraIntrinsics, backproject, look_at
+from rndf_sim.objects import ObjectInstance
+
+TABLE_HEIGHT = 0.625  # top of pybullet_data's table/table.urdf
+WORKSPACE_CENTRE = np.array([0.55, 0.0, TABLE_HEIGHT])
+DENSITY_KG_M3 = 600.0
+CACHE_DIR = Path(os.environ.get("RNDF_CACHE", Path.home() / ".cache" / "rndf"))
+
+
+def pose_to_pb(T: np.ndarray) -> tuple[list[float], list[float]]:
+    return list(T[:3, 3]), list(Rotation.from_matrix(T[:3, :3]).as_quat())  # xyzw
+
+
+def pb_to_pose(position, quaternion) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(quaternion).as_matrix()
+    T[:3, 3] = position
+    return T
+
+
+@dataclass(frozen=True)
+class Camera:
+    name: str
+    T_world_cam: np.ndarray
+    intrinsics: CameraIntrinsics = CameraIntrinsics()
+
+
+def default_cameras(distance: float = 0.9, height: float = 0.55) -> list[Camera]:
+    """Four cameras around the workspace, as in the paper's setup (front, back, left, right)."""
+    cams = []
+    for i, azimuth in enumerate(np.deg2rad([0.0, 90.0, 180.0, 270.0]) + np.deg2rad(45)):
+        eye = WORKSPACE_CENTRE + np.array([distance * np.cos(azimuth), distance * np.sin(azimuth), height])
+        cams.append(Camera(f"cam{i}", look_at(eye, WORKSPACE_CENTRE + np.array([0, 0, 0.1]))))
+    return cams
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    sys.stdout.flush()
+    saved = os.dup(1)
+    with open(os.devnull, "wb") as devnull:
+        os.dup2(devnull.fileno(), 1)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
+
+
+def collision_file(obj: ObjectInstance) -> Path:
+    """VHACD decomposition of `obj` as an OBJ of convex parts (cached by geometry digest)."""
+    folder = CACHE_DIR / "collision"
+    folder.mkdir(parents=True, exist_ok=True)
+    out = folder / f"{obj.digest}_vhacd.obj"
+    if not out.exists():
+        src = folder / f"{obj.digest}_{os.getpid()}_src.obj"
+        obj.mesh.export(src)
+        tmp = folder / f"{obj.digest}_{os.getpid()}_tmp.obj"
+        with _quiet_stdout():  # VHACD prints its progress bars to the C stdout
+            pb.vhacd(str(src), str(tmp), str(folder / "vhacd.log"), resolution=200000, concavity=0.0015, maxNumVerticesPerCH=48)
+        os.replace(tmp, out)
+        src.unlink(missing_ok=True)
+    return out
+
+
+def visual_file(obj: ObjectInstance) -> Path:
+    folder = CACHE_DIR / "visual"
+    folder.mkdir(parents=True, exist_ok=True)
+    out = folder / f"{obj.digest}.obj"
+    if not out.exists():
+        tmp = folder / f"{obj.digest}_{os.getpid()}_tmp.obj"
+        obj.mesh.export(tmp)
+        os.replace(tmp, out)
+    return out
+
+
+class World:
+    def __init__(self, with_robot: bool = True, cameras: list[Camera] | None = None) -> None:
+        self.client = pb.connect(pb.DIRECT)
+        pb.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
+        pb.setGravity(0, 0, -9.81, physicsClientId=self.client)
+        pb.setPhysicsEngineParameter(numSolverIterations=100, physicsClientId=self.client)
+        self.plane = pb.loadURDF("plane.urdf", physicsClientId=self.client)
+        self.table = pb.loadURDF("table/table.urdf", [0.55, 0, 0], useFixedBase=True, physicsClientId=self.client)
+        self.robot = None
+        if with_robot:
+            self.robot = pb.loadURDF(
+                "franka_panda/panda.urdf",
+                [0, 0, TABLE_HEIGHT],
+                useFixedBase=True,
+                flags=pb.URDF_USE_SELF_COLLISION,
+                physicsClientId=self.client,
+            )
+        self.cameras = cameras if cameras is not None else default_cameras()
+        self.objects: dict[str, int] = {}
+
+    def close(self) -> None:
+        pb.disconnect(self.client)
+
+    # --- objects ------------------------------------------------------------------------------
+
+    def add_object(self, role: str, obj: ObjectInstance, T_world_obj: np.ndarray, fixed: bool = False) -> int:
+        if role in self.objects:
+            self.remove(role)
+        col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(collision_file(obj)), physicsClientId=self.client)
+        vis = pb.createVisualShape(pb.GEOM_MESH, fileName=str(visual_file(obj)), rgbaColor=[0.6, 0.7, 0.9, 1], physicsClientId=self.client)
+        mass = 0.0 if fixed else max(0.02, float(abs(obj.mesh.volume)) * DENSITY_KG_M3)
+        com = obj.mesh.center_mass if obj.mesh.is_volume else obj.mesh.centroid
+        pos, quat = pose_to_pb(T_world_obj)
+        body = pb.createMultiBody(mass, col, vis, pos, quat, baseInertialFramePosition=list(com), physicsClientId=self.client)
+        pb.changeDynamics(body, -1, lateralFriction=0.8, rollingFriction=0.001, spinningFriction=0.001, physicsClientId=self.client)
+        self.objects[role] = body
+        self.set_pose(role, T_world_obj)  # PyBullet's base pose is the inertial frame's: set it through ours
+        return body
+
+    def remove(self, role: str) -> None:
+        pb.removeBody(self.objects.pop(role), physicsClientId=self.client)
+
+    def pose(self, role: str) -> np.ndarray:
+        """T_world_obj of the object's canonical frame (not PyBullet's inertial frame)."""
+        pos, quat = pb.getBasePositionAndOrientation(self.objects[role], physicsClientId=self.client)
+        return pb_to_pose(pos, quat) @ self._com_offset_inv(role)
+
+    def _com_offset_inv(self, role: str) -> np.ndarray:
+        info = pb.getDynamicsInfo(self.objects[role], -1, physicsClientId=self.client)
+        T = pb_to_pose(info[3], info[4])  # inertial frame in the body frame
+        return np.linalg.inv(T)
+
+    def set_pose(self, role: str, T_world_obj: np.ndarray) -> None:
+        body = self.objects[role]
+        info = pb.getDynamicsInfo(body, -1, physicsClientId=self.client)
+        T_inertial = T_world_obj @ pb_to_pose(info[3], info[4])
+        pos, quat = pose_to_pb(T_inertial)
+        pb.resetBasePositionAndOrientation(body, pos, quat, physicsClientId=self.client)
+        pb.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+
+    def step(self, seconds: float) -> None:
+        for _ in range(int(seconds * 240)):
+            pb.stepSimulation(physicsClientId=self.client)
+
+    # --- placements ---------------------------------------------------------------------------
+
+    def place_upright(
+        self, role: str, obj: ObjectInstance, rng: np.random.Generator, xy: np.ndarray | None = None, settle_s: float = 1.0
+    ) -> np.ndarray:
+        """Stable pose on the table: upright, random yaw, position near `xy` (or random)."""
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_euler("z", rng.uniform(0, 2 * np.pi)).as_matrix()
+        xy = WORKSPACE_CENTRE[:2] + rng.uniform(-0.12, 0.12, 2) if xy is None else xy
+        T[:3, 3] = [xy[0], xy[1], TABLE_HEIGHT + 0.002]
+        self.add_object(role, obj, T)
+        self.step(settle_s)
+        return self.pose(role)
+
+    def place_arbitrary(self, role: str, obj: ObjectInstance, rng: np.random.Generator, centre: np.ndarray | None = None) -> np.ndarray:
+        """Uniform SO(3) orientation, held fixed in the air within the cameras' view."""
+        R = Rotation.random(random_state=rng).as_matrix()
+        centre = WORKSPACE_CENTRE + np.array([0, 0, 0.25]) + rng.uniform(-0.08, 0.08, 3) if centre is None else centre
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = centre - R @ obj.mesh.bounds.mean(axis=0)
+        self.add_object(role, obj, T, fixed=True)
+        return T
+
+    # --- cameras ------------------------------------------------------------------------------
+
+    def render(self, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+        """-> (metric depth (H, W) float32, segmentation (H, W) int32 of body ids, -1 = none)."""
+        K = camera.intrinsics
+        T = camera.T_world_cam
+        eye, forward, down = T[:3, 3], T[:3, 2], T[:3, 1]
+        view = pb.computeViewMatrix(list(eye), list(eye + forward), list(-down))
+        proj = pb.computeProjectionMatrixFOV(K.fov_y_deg, K.width / K.height, K.near, K.far)
+        _, _, _, depth_buffer, seg = pb.getCameraImage(
+            K.width, K.height, view, proj, renderer=pb.ER_TINY_RENDERER, physicsClientId=self.client
+        )
+        buf = np.asarray(depth_buffer, np.float64).reshape(K.height, K.width)
+        depth = K.far * K.near / (K.far - (K.far - K.near) * buf)
+        depth[buf >= 1.0] = np.inf
+        return depth.astype(np.float32), np.asarray(seg, np.int32).reshape(K.height, K.width)
+
+    def capture(
+        self, n_cameras: int = 4, depth_noise_m: float = 0.0, rng: np.random.Generator | None = None
+    ) -> list[tuple[Camera, np.ndarray, np.ndarray]]:
+        """Render the first `n_cameras` cameras; optional Gaussian depth noise."""
+        if not 1 <= n_cameras <= len(self.cameras):
+            raise ValueError(f"cameras: must be between 1 and {len(self.cameras)}, got {n_cameras}")
+        rng = rng or np.random.default_rng(0)
+        frames = []
+        for cam in self.cameras[:n_cameras]:
+            depth, seg = self.render(cam)
+            if depth_noise_m > 0:
+                depth = depth + rng.normal(0, depth_noise_m, depth.shape).astype(np.float32)
+            frames.append((cam, depth, seg))
+        return frames
+
+    def object_cloud(self, role: str, frames: list[tuple[Camera, np.ndarray, np.ndarray]]) -> np.ndarray:
+        """Ground-truth-segmented world-frame cloud of one object from captured frames."""
+        body = self.objects[role]
+        clouds = [backproject(depth, cam.intrinsics, cam.T_world_cam, seg == body) for cam, depth, seg in frames]
+        return np.concatenate(clouds) if clouds else np.zeros((0, 3))

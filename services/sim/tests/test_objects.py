@@ -1,0 +1,120 @@
+"""Procedural categories and users' meshes: valid solids, exact SDF, deterministic, disjoint splits."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from rndf_sim.objects import CATEGORIES, SPLITS, load_mesh_directory, load_mesh_object, make_object
+
+REAL_MESHES = Path(__file__).resolve().parents[3].parent / "shared" / "real-meshes"
+IDS = [0, 7, 1003]
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_meshes_are_watertight_volumes(category):
+    for i in IDS:
+        mesh = make_object(category, i).mesh
+        assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0, (category, i)
+        assert abs(mesh.bounds[0, 2]) < 1e-9, "base must sit at z=0"
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_sdf_sign_agrees_with_containment(category):
+    rng = np.random.default_rng(0)
+    for i in IDS:
+        obj = make_object(category, i)
+        pts = rng.uniform(obj.mesh.bounds[0] - 0.01, obj.mesh.bounds[1] + 0.01, (3000, 3))
+        sdf = obj.sdf(pts)
+        inside = obj.mesh.contains(pts)
+        agree = np.mean((sdf < 0) == inside)
+        assert agree > 0.998, (category, i, agree)
+        # magnitude: distance to the surface, checked against trimesh's closest point
+        sub = pts[:200]
+        _, dist, _ = trimesh.proximity.closest_point(obj.mesh, sub)
+        np.testing.assert_allclose(np.abs(obj.sdf(sub)), dist, atol=2e-4)
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_same_id_same_object_different_ids_differ(category):
+    a, b, c = make_object(category, 11), make_object(category, 11), make_object(category, 12)
+    np.testing.assert_array_equal(a.mesh.vertices, b.mesh.vertices)
+    assert a.digest == b.digest != c.digest
+
+
+def test_variety_reaches_beyond_a_few_radii():
+    heights = [make_object("mug", i).mesh.extents[2] for i in range(30)]
+    handles = [make_object("mug", i).keypoints["handle_centre"][0] for i in range(30)]
+    pegs = [sum(k.endswith("_tip") for k in make_object("rack", i).keypoints) for i in range(30)]
+    assert np.ptp(heights) > 0.03 and np.ptp(handles) > 0.015
+    assert set(pegs) == {1, 2, 3}
+
+
+def test_splits_are_disjoint():
+    ranges = [set(r) for r in SPLITS.values()]
+    assert all(not (a & b) for i, a in enumerate(ranges) for b in ranges[i + 1 :])
+
+
+def test_mug_handle_hole_is_free_space_a_peg_fits_through():
+    for i in range(20):
+        obj = make_object("mug", i)
+        clearance = obj.sdf(obj.keypoints["handle_centre"][None])[0]
+        assert clearance > 0.007, (i, clearance)
+
+
+def test_rack_peg_tip_is_on_the_peg():
+    obj = make_object("rack", 3)
+    assert abs(obj.sdf(obj.keypoints["peg0_tip"][None])[0]) < 0.008
+
+
+def test_unknown_category_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown category 'teapot'"):
+        make_object("teapot", 0)
+
+
+def _messy_cup(path: Path) -> None:
+    """A user's cup: open (not watertight), two parts, millimetres, +y up."""
+    body = trimesh.creation.cylinder(radius=40, height=90, sections=48)
+    keep = body.face_normals[:, 2] < 0.9  # drop the top cap: an open cup, not watertight
+    body.update_faces(keep)
+    body.remove_unreferenced_vertices()
+    handle = trimesh.creation.torus(major_radius=22, minor_radius=5)
+    handle.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+    handle.apply_translation([45, 0, 0])
+    mesh = trimesh.util.concatenate([body, handle])
+    mesh.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))  # z-up -> y-up
+    mesh.export(path)
+
+
+def test_user_mesh_is_repaired_and_normalised(tmp_path):
+    _messy_cup(tmp_path / "cup.obj")
+    (tmp_path / "manifest.json").write_text(json.dumps({"cup.obj": {"up_axis": "y"}}))
+    (obj,) = load_mesh_directory(tmp_path, "mug")
+    assert obj.mesh.is_watertight
+    ext = obj.mesh.extents
+    assert ext[2] == pytest.approx(0.09, abs=0.006), "height must be along +z, in metres"
+    # the yaw of a user's mesh is theirs: check the horizontal extents, body and handle included
+    np.testing.assert_allclose(sorted(ext[:2]), [0.082, 0.114], atol=0.006)
+    assert abs(obj.mesh.bounds[0, 2]) < 1e-9
+    inside = obj.sdf(np.array([[0.0, 0.0, 0.002], [0.0, 0.0, 0.05]]))
+    assert inside[1] > 0, "the open cup's cavity must stay free space"
+
+
+def test_manifest_size_and_bad_files(tmp_path):
+    _messy_cup(tmp_path / "cup.stl")
+    obj = load_mesh_object(tmp_path / "cup.stl", "mug", up_axis="y", size_m=0.2)
+    assert obj.mesh.extents.max() == pytest.approx(0.2, rel=0.05)
+    with pytest.raises(ValueError, match="unsupported mesh format"):
+        load_mesh_object(tmp_path / "cup.txt", "mug")
+    with pytest.raises(ValueError, match="up_axis"):
+        load_mesh_object(tmp_path / "cup.stl", "mug", up_axis="w")
+
+
+def test_real_scanned_mug_loads_at_its_real_size():
+    obj = load_mesh_object(REAL_MESHES / "mug" / "mug" / "textured.obj", "mug")
+    assert obj.mesh.is_watertight
+    np.testing.assert_allclose(sorted(obj.mesh.extents), sorted([0.117, 0.093, 0.081]), atol=0.006)

@@ -1,0 +1,86 @@
+"""The PyBullet world: stable upright placements, fixed arbitrary ones, and camera clouds that lie
+on the objects' surfaces and match the raycaster that makes the training clouds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from rndf_protocol import InvalidArgument
+from rndf_protocol.messages import CaptureRequest, ObjectSpec, Pose, ResetRequest
+from rndf_sim.cameras import backproject, raycast_points
+from rndf_sim.core import SimCore
+from rndf_sim.objects import CATEGORIES, make_object
+from rndf_sim.world import World
+
+
+@pytest.fixture(scope="module")
+def world():
+    w = World()
+    yield w
+    w.close()
+
+
+def _to_local(points: np.ndarray, T: np.ndarray) -> np.ndarray:
+    return (points - T[:3, 3]) @ T[:3, :3]
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_stands_stably_upright(world, category):
+    obj = make_object(category, 1001)
+    rng = np.random.default_rng(1)
+    T0 = world.place_upright("A", obj, rng)
+    world.step(2.0)
+    T1 = world.pose("A")
+    tilt = np.degrees(np.arccos(np.clip(T1[2, 2], -1, 1)))
+    assert tilt < 3.0, f"{category} tipped over by {tilt:.1f} deg"
+    assert np.linalg.norm(T1[:3, 3] - T0[:3, 3]) < 0.005
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.001])
+def test_rendered_points_lie_on_the_surface(world, noise):
+    obj = make_object("mug", 1002)
+    T = world.place_upright("A", obj, np.random.default_rng(2))
+    frames = world.capture(4, depth_noise_m=noise, rng=np.random.default_rng(3))
+    pts = world.object_cloud("A", frames)
+    assert len(pts) > 2000
+    dist = np.abs(obj.sdf(_to_local(pts, T)))
+    assert np.percentile(dist, 95) < 0.0025 + 2.5 * noise
+
+
+def test_arbitrary_placement_is_held_in_the_air(world):
+    obj = make_object("bowl", 1004)
+    T = world.place_arbitrary("A", obj, np.random.default_rng(4))
+    world.step(1.0)
+    np.testing.assert_allclose(world.pose("A"), T, atol=1e-6)
+
+
+def test_pybullet_render_matches_the_training_raycaster(world):
+    """Training clouds are raycast, not rendered by PyBullet: both must see the same points."""
+    obj = make_object("mug", 1005)
+    T = world.place_upright("A", obj, np.random.default_rng(5))
+    cam = world.cameras[0]
+    depth, seg = world.render(cam)
+    rendered = backproject(depth, cam.intrinsics, cam.T_world_cam, seg == world.objects["A"])
+    verts = obj.mesh.vertices @ T[:3, :3].T + T[:3, 3]
+    raycast = raycast_points([(verts, obj.mesh.faces)], cam.intrinsics, cam.T_world_cam)
+    assert abs(len(rendered) - len(raycast)) < 0.05 * len(raycast)
+    d, i = cKDTree(raycast).query(rendered)
+    # same pixels, same surface: no systematic offset; spread only where rays graze the surface
+    assert np.median(d) < 0.0015 and np.percentile(d, 95) < 0.004
+    assert np.linalg.norm((rendered - raycast[i]).mean(0)) < 0.0005
+
+
+def test_dropped_cameras_and_bad_requests(world):
+    core = SimCore(world)
+    spec = ObjectSpec("mug", 1006, pose=Pose(np.array([[1, 0, 0, 0.55], [0, 1, 0, 0], [0, 0, 1, 0.63], [0, 0, 0, 1.0]])))
+    reply = core.reset(ResetRequest({"A": spec}))
+    assert set(reply.poses) == {"A"}
+    one = core.capture(CaptureRequest(cameras=1))
+    assert len(one.frames) == 1 and one.roles == {"A": world.objects["A"]}
+    assert (one.frames[0].segmentation == world.objects["A"]).sum() > 500
+    with pytest.raises(InvalidArgument, match="cameras"):
+        core.capture(CaptureRequest(cameras=5))
+    with pytest.raises(InvalidArgument, match="category"):
+        core.reset(ResetRequest({"A": ObjectSpec("teapot", 1)}))

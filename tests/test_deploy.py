@@ -1,0 +1,82 @@
+"""docker-compose.yml and the Dockerfiles, checked statically (no Docker engine runs here):
+compose runs exactly the processes the local launcher runs, with the same configuration keys."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+
+import pytest
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+SPEC = tomllib.loads((REPO / "deploy" / "services.toml").read_text())
+COMPOSE = yaml.safe_load((REPO / "docker-compose.yml").read_text())
+SERVICES = SPEC["services"]
+
+
+def _console_scripts(package_dir: Path) -> set[str]:
+    return set(tomllib.loads((package_dir / "pyproject.toml").read_text())["project"].get("scripts", {}))
+
+
+def test_compose_has_exactly_the_launchers_services():
+    compose_services = {n for n, s in COMPOSE["services"].items() if n != "router" and "profiles" not in s}
+    assert compose_services == set(SERVICES)
+
+
+@pytest.mark.parametrize("name", sorted(SERVICES))
+def test_same_command_and_configuration_keys(name):
+    svc = COMPOSE["services"][name]
+    assert svc["command"] == SERVICES[name]["command"]
+    env = svc["environment"]
+    assert env["RNDF_ZENOH_CONNECT"].startswith("tcp/router:")
+    assert set(SERVICES[name].get("env", {})) <= set(env)
+    for key, value in SERVICES[name].get("env", {}).items():
+        assert str(env[key]) == str(value), f"{name}: {key} differs between compose and the launcher"
+    # every configuration key is a field of the service's config dataclass
+    config = (REPO / "services" / name / f"rndf_{name}" / "config.toml").read_text()
+    fields = set(re.findall(r"^(\w+)\s*=", config, re.M))
+    for key in env:
+        if key.startswith(f"RNDF_{name.upper()}_"):
+            assert key.removeprefix(f"RNDF_{name.upper()}_").lower() in fields, key
+
+
+@pytest.mark.parametrize("name", sorted(SERVICES))
+def test_health_gated_and_dockerfile_entry_exists(name):
+    svc = COMPOSE["services"][name]
+    assert svc["depends_on"]["router"]["condition"] == "service_healthy"
+    assert "rndf_protocol.health" in " ".join(svc["healthcheck"]["test"])
+    dockerfile = REPO / svc["build"]["dockerfile"]
+    text = dockerfile.read_text()
+    cmd = re.search(r'^CMD \["([^"]+)"', text, re.M).group(1)
+    assert cmd in _console_scripts(REPO / "services" / name), f"{dockerfile.name}: CMD {cmd} is no console script"
+    assert cmd == svc["command"][0]
+    # each image installs only the wire contract and its own service
+    copied = set(re.findall(r"^COPY (\S+)", text, re.M))
+    assert copied == {"protocol", f"services/{name}"}
+    for source in copied:
+        assert (REPO / source).is_dir()
+
+
+def test_torch_only_where_needed():
+    for name in SERVICES:
+        deps = " ".join(tomllib.loads((REPO / "services" / name / "pyproject.toml").read_text())["project"]["dependencies"])
+        assert ("torch" in deps) == (name in ("descriptor", "solver")), name
+
+
+def test_descriptor_scales_and_has_a_gpu_variant():
+    descriptor = COMPOSE["services"]["descriptor"]
+    assert "container_name" not in descriptor and "ports" not in descriptor  # --scale descriptor=N works
+    gpu = COMPOSE["services"]["descriptor-gpu"]
+    assert gpu["environment"]["RNDF_DESCRIPTOR_DEVICE"] == "cuda"
+    devices = gpu["deploy"]["resources"]["reservations"]["devices"]
+    assert devices[0]["capabilities"] == ["gpu"]
+
+
+def test_router_is_the_eclipse_image_with_our_config():
+    router = COMPOSE["services"]["router"]
+    assert router["image"].startswith("eclipse/zenoh:")
+    mounted = router["volumes"][0].split(":")[0]
+    assert (REPO / mounted).exists()
+    assert 'mode: "router"' in (REPO / mounted).read_text()

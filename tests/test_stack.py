@@ -1,0 +1,65 @@
+"""The launcher over real Zenoh on loopback: all services live and healthy, a killed service
+restarted, a clean shutdown with no orphans."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import psutil
+import pytest
+
+from rndf_client.commands import service_status
+from rndf_protocol import InvalidArgument, Unimplemented, keys
+from rndf_protocol.messages import EncodeReply, EncodeRequest, GraspReply, GraspRequest
+from rndf_protocol.transport import SessionConfig, call, open_session
+
+
+@pytest.fixture(scope="module")
+def session(stack):
+    s = open_session(SessionConfig(connect=(stack.endpoint,)))
+    yield s
+    s.close()
+
+
+def test_every_service_is_live_and_healthy(session):
+    rows = service_status(session)
+    assert sorted(r["service"] for r in rows) == sorted(keys.SERVICES)
+    assert all(r["ok"] and r["version"] for r in rows), rows
+
+
+def test_verbs_not_landed_answer_a_clear_error(session):
+    with pytest.raises(Unimplemented, match="issue #7"):
+        call(session, keys.verb("grasp", "propose"), GraspRequest(np.zeros((10, 3))), GraspReply, timeout=10)
+
+
+def test_bad_input_is_invalid_argument_over_the_wire(session):
+    with pytest.raises(InvalidArgument, match="points"):
+        call(session, keys.verb("descriptor", "encode"), EncodeRequest("mug", np.zeros((0, 3))), EncodeReply, timeout=10)
+
+
+def test_killed_service_is_restarted(session, stack):
+    before = {r["service"]: r["instance"] for r in service_status(session)}
+    pid = int(before["planner"].split("-")[0])
+    os.kill(pid, signal.SIGKILL)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        now = {r["service"]: r["instance"] for r in service_status(session)}
+        if now.get("planner") not in (None, before["planner"]):
+            break
+        time.sleep(0.3)
+    assert now.get("planner") not in (None, before["planner"]), "planner was not restarted"
+    assert "restarting" in (stack.log_dir.parent / "launcher.err").read_text()
+
+
+def test_clean_shutdown_leaves_no_orphans(session, stack):
+    launcher = psutil.Process(stack.proc.pid)
+    children = launcher.children(recursive=True)
+    assert len(children) >= len(keys.SERVICES) + 1
+    elapsed = stack.stop()
+    assert elapsed < 5.0, f"shutdown took {elapsed:.1f} s"
+    time.sleep(0.2)
+    alive = [c for c in children if c.is_running() and c.status() != psutil.STATUS_ZOMBIE]
+    assert not alive, f"orphans left: {alive}"
