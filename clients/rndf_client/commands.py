@@ -15,9 +15,9 @@ from rndf_protocol.transport import SessionConfig, call, live_services, open_ses
 def _up(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
-    from rndf_protocol.logs import setup_logging
 
     from rndf_client.launcher import Launcher
+    from rndf_protocol.logs import setup_logging
 
     setup_logging("launcher")
     launcher = Launcher(port=args.port, only=args.only, log_dir=Path(args.log_dir))

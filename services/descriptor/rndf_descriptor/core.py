@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from rndf_protocol.errors import InvalidArgument, Unavailable
-from rndf_protocol.messages import DescriptorsReply, DescriptorsRequest, EncodeReply, EncodeRequest
 
 from rndf_descriptor.density import normalize_density
 from rndf_descriptor.model import NDF, Latent
 from rndf_descriptor.weights import WEIGHTS_DIR, load_weights
+from rndf_protocol.errors import InvalidArgument, Unavailable
+from rndf_protocol.messages import DescriptorsReply, DescriptorsRequest, EncodeReply, EncodeRequest
 
 
 def resolve_device(name: str) -> torch.device:

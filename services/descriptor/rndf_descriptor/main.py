@@ -5,13 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
-from rndf_protocol.config import load_service_config
-from rndf_protocol.messages import DescriptorsRequest, EncodeRequest, LocalizeRequest
-from rndf_protocol.transport import run_service, unimplemented
 
 from rndf_descriptor import __version__
 from rndf_descriptor.config import DescriptorConfig
 from rndf_descriptor.core import DescriptorCore
+from rndf_protocol.config import load_service_config
+from rndf_protocol.messages import DescriptorsRequest, EncodeRequest, LocalizeRequest
+from rndf_protocol.transport import run_service, unimplemented
 
 
 def main(argv: list[str] | None = None) -> None:

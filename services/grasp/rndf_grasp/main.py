@@ -4,12 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from rndf_grasp import __version__
+from rndf_grasp.config import GraspConfig
 from rndf_protocol.config import load_service_config
 from rndf_protocol.messages import GraspRequest
 from rndf_protocol.transport import run_service, unimplemented
-
-from rndf_grasp import __version__
-from rndf_grasp.config import GraspConfig
 
 
 def main(argv: list[str] | None = None) -> None:

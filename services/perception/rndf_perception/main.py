@@ -4,12 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from rndf_perception import __version__
+from rndf_perception.config import PerceptionConfig
 from rndf_protocol.config import load_service_config
 from rndf_protocol.messages import SegmentRequest
 from rndf_protocol.transport import run_service, unimplemented
-
-from rndf_perception import __version__
-from rndf_perception.config import PerceptionConfig
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from rndf_planner import __version__
+from rndf_planner.config import PlannerConfig
 from rndf_protocol.config import load_service_config
 from rndf_protocol.messages import ExecuteRequest, PlanRequest
 from rndf_protocol.transport import run_service, unimplemented
-
-from rndf_planner import __version__
-from rndf_planner.config import PlannerConfig
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -7,7 +7,6 @@ from pathlib import Path
 from rndf_protocol.config import load_service_config
 from rndf_protocol.messages import CaptureRequest, JudgeRequest, ResetRequest, RobotStateRequest
 from rndf_protocol.transport import run_service, unimplemented
-
 from rndf_sim import __version__
 from rndf_sim.config import SimConfig
 from rndf_sim.core import SimCore

@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +42,7 @@ def pb_to_pose(position, quaternion) -> np.ndarray:
 class Camera:
     name: str
     T_world_cam: np.ndarray
-    intrinsics: CameraIntrinsics = CameraIntrinsics()
+    intrinsics: CameraIntrinsics = field(default_factory=CameraIntrinsics)
 
 
 def default_cameras(distance: float = 0.9, height: float = 0.55) -> list[Camera]:

@@ -7,7 +7,6 @@ from pathlib import Path
 from rndf_protocol.config import load_service_config
 from rndf_protocol.messages import SolveRequest, TasksRequest, TeachRequest
 from rndf_protocol.transport import run_service, unimplemented
-
 from rndf_solver import __version__
 from rndf_solver.config import SolverConfig
 
