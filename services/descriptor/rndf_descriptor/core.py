@@ -6,16 +6,18 @@ Every cloud is density-normalised exactly as in training before it is encoded.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from rndf_descriptor.density import normalize_density
+from rndf_descriptor.localize import LocalizeConfig, localize
 from rndf_descriptor.model import NDF, Latent
 from rndf_descriptor.weights import WEIGHTS_DIR, load_weights
 from rndf_protocol.errors import InvalidArgument, Unavailable
-from rndf_protocol.messages import DescriptorsReply, DescriptorsRequest, EncodeReply, EncodeRequest
+from rndf_protocol.messages import DescriptorsReply, DescriptorsRequest, EncodeReply, EncodeRequest, LocalizeReply, LocalizeRequest
 
 
 def resolve_device(name: str) -> torch.device:
@@ -27,8 +29,16 @@ def resolve_device(name: str) -> torch.device:
 
 
 class DescriptorCore:
-    def __init__(self, weights: str | Path = "", device: str = "auto", points: int = 256, min_points: int = 32) -> None:
+    def __init__(
+        self,
+        weights: str | Path = "",
+        device: str = "auto",
+        points: int = 256,
+        min_points: int = 32,
+        search: LocalizeConfig = LocalizeConfig(),
+    ) -> None:
         self.device = resolve_device(device)
+        self.search = search
         self.points = points
         self.min_points = min_points
         files = [Path(weights)] if weights else sorted(WEIGHTS_DIR.glob("*.safetensors"))
@@ -80,3 +90,27 @@ class DescriptorCore:
         model, latent, version = self.latent(req.category, req.points)
         q = torch.as_tensor(np.asarray(req.queries, np.float32), device=self.device)[None]
         return DescriptorsReply(model.descriptors(latent, q)[0].cpu().numpy(), version)
+
+    def localize(self, req: LocalizeRequest) -> LocalizeReply:
+        if len(req.query_points) == 0:
+            raise InvalidArgument("query_points: at least one query point is needed")
+        if len(req.query_points) != len(req.target_descriptors):
+            raise InvalidArgument(f"target_descriptors: {len(req.target_descriptors)} rows for {len(req.query_points)} query points")
+        if req.starts < 0:
+            raise InvalidArgument(f"starts: must be >= 0, got {req.starts}")
+        model, latent, version = self.latent(req.category, req.points)
+        if req.target_descriptors.shape[1] != model.cfg.descriptor_dim:
+            raise InvalidArgument(
+                f"target_descriptors: {req.target_descriptors.shape[1]} columns, this model's descriptors have {model.cfg.descriptor_dim}"
+            )
+        cfg = replace(self.search, seed=req.seed, **({"screen_starts": req.starts} if req.starts else {}))
+        result = localize(
+            model,
+            latent,
+            np.asarray(req.points),
+            np.asarray(req.query_points, np.float64),
+            np.asarray(req.target_descriptors),
+            cfg,
+            req.reference.matrix if req.reference else None,
+        )
+        return LocalizeReply(result.poses, result.losses, version, {**result.timings, "steps": float(result.steps_run)})

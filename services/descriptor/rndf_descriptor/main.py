@@ -11,7 +11,7 @@ from rndf_descriptor.config import DescriptorConfig
 from rndf_descriptor.core import DescriptorCore
 from rndf_protocol.config import load_service_config
 from rndf_protocol.messages import DescriptorsRequest, EncodeRequest, LocalizeRequest
-from rndf_protocol.transport import run_service, unimplemented
+from rndf_protocol.transport import run_service
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -21,7 +21,7 @@ def main(argv: list[str] | None = None) -> None:
     verbs = {
         "encode": (EncodeRequest, core.encode),
         "descriptors": (DescriptorsRequest, core.descriptors),
-        "localize": (LocalizeRequest, unimplemented("descriptor/localize", issue=4)),
+        "localize": (LocalizeRequest, core.localize),
     }
     details = {"device": str(core.device), "categories": ",".join(core.categories)}
     run_service("descriptor", __version__, verbs, workers=cfg.workers, details=lambda: details)

@@ -39,6 +39,7 @@ class TrainConfig:
     max_minutes: float = 120.0
     checkpoint_every: int = 200
     eval_every: int = 500
+    log_every: int = 50
     seed: int = 0
     threads: int = 2
     model: NDFConfig = field(default_factory=NDFConfig)
@@ -46,7 +47,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if not self.categories:
             raise ValueError("categories: at least one is needed")
-        for name in ("batch", "queries", "max_steps", "checkpoint_every", "eval_every", "threads"):
+        for name in ("batch", "queries", "max_steps", "checkpoint_every", "eval_every", "log_every", "threads"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"TrainConfig.{name}: must be positive, got {getattr(self, name)}")
 
@@ -189,9 +190,9 @@ def train(cfg: TrainConfig) -> dict:
         opt.step()
         sched.step()
         step += 1
-        running.append(float(loss))
+        running.append(loss.item())
         bar.update(1)
-        if step % 50 == 0:
+        if step % cfg.log_every == 0:
             history.append({"step": step, "loss": float(np.mean(running)), "minutes": (time.time() - start) / 60})
             bar.set_postfix(loss=f"{np.mean(running):.2f}")
             running = []

@@ -34,6 +34,12 @@ def _objects(args: argparse.Namespace) -> int:
     return 0
 
 
+def _demo(args: argparse.Namespace) -> int:
+    from rndf_sim.demo import demo
+
+    return demo(args.task, args.seed, args.json, args.connect)
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     from rndf_sim.objects import CATEGORIES, SPLITS
 
@@ -51,3 +57,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     ob.add_argument("--out", default="docs/objects.png")
     ob.add_argument("--per-category", type=int, default=8)
     ob.set_defaults(func=_objects)
+    from rndf_sim.demo import TASKS
+
+    de = sub.add_parser("demo", help="one simulated pick-and-place episode through the services")
+    de.add_argument("--task", default="mug_on_rack", choices=list(TASKS))
+    de.add_argument("--seed", type=int, default=0)
+    de.add_argument("--connect", default=None, help="use the stack behind this router endpoint")
+    de.add_argument("--json", action="store_true")
+    de.set_defaults(func=_demo)

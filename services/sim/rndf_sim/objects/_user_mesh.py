@@ -90,7 +90,9 @@ def load_mesh_object(path: str | Path, category: str, up_axis: str = "z", size_m
     lo, hi = mesh.bounds
     mesh.apply_translation([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
     height = float(mesh.bounds[1, 2])
-    keypoints = {"base_centre": np.zeros(3), "top_centre": np.array([0.0, 0.0, height])}
+    top_ring = mesh.vertices[mesh.vertices[:, 2] > 0.97 * height]
+    top_xy = top_ring[:, :2].min(0) / 2 + top_ring[:, :2].max(0) / 2
+    keypoints = {"base_centre": np.zeros(3), "top_centre": np.array([top_xy[0], top_xy[1], height])}
     return ObjectInstance(
         category, path.parent.name if path.stem == "textured" else path.stem, mesh, keypoints, {"up": np.array([0.0, 0.0, 1.0])}
     )

@@ -1,0 +1,165 @@
+"""Batched multi-start pose localisation against a target pose descriptor (R-NDF eq. 4-6).
+
+Find T = (R, t) such that the field's descriptors at T @ X (X: query points in the reference
+frame) match the target descriptors Z: minimise mean_i |f(T x_i | cloud) - z_i|_1.
+
+Fast by design, not by hardware:
+  * the cloud's latent is computed once and shared by every start;
+  * many starts are screened forward-only with a few query points (rotations spread over SO(3),
+    translations that put the query points' centre on the cloud), and only the best few are
+    refined with Adam on all query points, all in one batch;
+  * refinement stops early once no start improves.
+The reference settings (10 random starts x 500 points x 650 Adam steps at lr 1e-2) are the same
+function with screening off: `LocalizeConfig.reference()`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+from torch import Tensor
+
+from rndf_descriptor.model import NDF, Latent
+
+
+@dataclass(frozen=True)
+class LocalizeConfig:
+    screen_starts: int = 512  # candidates scored forward-only (0: no screening)
+    screen_points: int = 32
+    refine_starts: int = 6  # best candidates refined by gradient descent
+    refine_points: int = 128
+    steps: int = 120
+    lr: float = 2e-2
+    patience: int = 15  # early stop after this many steps without a 1e-4 relative improvement
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("screen_points", "refine_starts", "refine_points", "steps", "patience"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"LocalizeConfig.{name}: must be at least 1, got {getattr(self, name)}")
+        if self.screen_starts < 0 or self.lr <= 0:
+            raise ValueError("LocalizeConfig.screen_starts must be >= 0 and lr > 0")
+
+    @classmethod
+    def reference(cls) -> LocalizeConfig:
+        """The reference R-NDF settings: 10 random starts, 500 points, 650 Adam steps, lr 1e-2."""
+        return cls(screen_starts=0, refine_starts=10, refine_points=500, steps=650, lr=1e-2, patience=650)
+
+
+@dataclass
+class LocalizeResult:
+    poses: np.ndarray  # (S, 4, 4), best first
+    losses: np.ndarray  # (S,)
+    timings: dict[str, float]
+    steps_run: int
+
+
+def _skew_exp(w: Tensor) -> Tensor:
+    """Rodrigues: (B, 3) axis-angle -> (B, 3, 3)."""
+    theta = w.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    k = w / theta
+    K = torch.zeros(w.shape[0], 3, 3, dtype=w.dtype, device=w.device)
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K = K - K.transpose(1, 2)
+    s, c = torch.sin(theta)[..., None], torch.cos(theta)[..., None]
+    eye = torch.eye(3, dtype=w.dtype, device=w.device).expand_as(K)
+    return eye + s * K + (1 - c) * (K @ K)
+
+
+def _descriptor_loss(model: NDF, latent: Latent, points: Tensor, target: Tensor) -> Tensor:
+    """points (S, T, 3), target (T, D) -> (S,) mean L1 descriptor distance."""
+    S = points.shape[0]
+    expanded = Latent(latent.z.expand(S, -1, -1), latent.centre.expand(S, -1))
+    desc = model.descriptors(expanded, points)
+    return (desc - target[None]).abs().sum(-1).mean(-1)
+
+
+def _initial_poses(
+    cloud: np.ndarray, query_centre: np.ndarray, n: int, rng: np.random.Generator, reference: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Start rotations (n, 3, 3) and translations (n, 3)."""
+    if reference is not None:
+        # near a given pose: small rotations and shifts around it, the first start exactly on it
+        noise = Rotation.from_rotvec(rng.normal(0, 0.25, (n, 3)))
+        R = (noise * Rotation.from_matrix(reference[:3, :3])).as_matrix()
+        R[0] = reference[:3, :3]
+        t = reference[:3, 3] + rng.normal(0, 0.02, (n, 3))
+        t[0] = reference[:3, 3]
+        return R, t
+    R = Rotation.random(n, random_state=rng).as_matrix()
+    lo, hi = cloud.min(0), cloud.max(0)
+    spot = rng.uniform(lo, hi, (n, 3)) * 0.5 + cloud.mean(0) * 0.5
+    t = spot - R @ query_centre
+    return R, t
+
+
+def localize(
+    model: NDF,
+    latent: Latent,
+    cloud: np.ndarray,
+    query_points: np.ndarray,
+    target: np.ndarray,
+    cfg: LocalizeConfig = LocalizeConfig(),
+    reference: np.ndarray | None = None,
+) -> LocalizeResult:
+    """Every refined start's pose (4x4, maps reference-frame points into the cloud's frame) and
+    loss, best first. `latent` must be `model.encode` of `cloud` (already density-normalised)."""
+    timings: dict[str, float] = {}
+    device = latent.z.device
+    rng = np.random.default_rng(cfg.seed)
+    X = torch.as_tensor(query_points, dtype=torch.float32, device=device)
+    Z = torch.as_tensor(target, dtype=torch.float32, device=device)
+    query_centre = query_points.mean(0)
+    start = time.perf_counter()
+    n_candidates = max(cfg.screen_starts, cfg.refine_starts)
+    R0, t0 = _initial_poses(cloud, query_centre, n_candidates, rng, reference)
+    if cfg.screen_starts > 0 and cfg.screen_starts > cfg.refine_starts:
+        idx = rng.choice(len(X), min(cfg.screen_points, len(X)), replace=False)
+        Rt = torch.as_tensor(R0, dtype=torch.float32, device=device)
+        tt = torch.as_tensor(t0, dtype=torch.float32, device=device)
+        with torch.no_grad():
+            pts = torch.einsum("sij,tj->sti", Rt, X[idx]) + tt[:, None]
+            scores = torch.cat([_descriptor_loss(model, latent, chunk, Z[idx]) for chunk in pts.split(128)])
+        best = scores.argsort()[: cfg.refine_starts].cpu().numpy()
+        R0, t0 = R0[best], t0[best]
+    timings["screen_s"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    n_points = min(cfg.refine_points, len(X))
+    base_R = torch.as_tensor(R0, dtype=torch.float32, device=device)
+    w = torch.zeros(len(R0), 3, device=device, requires_grad=True)
+    t = torch.as_tensor(t0, dtype=torch.float32, device=device).clone().requires_grad_(True)
+    opt = torch.optim.Adam([w, t], lr=cfg.lr)
+    best_loss = torch.full((len(R0),), float("inf"), device=device)
+    best_R, best_t = base_R.clone(), t.detach().clone()
+    stale, steps = 0, 0  # steps: how many were run (early stopping)
+    # one fixed subset of query points, so losses of successive steps compare (early stopping)
+    idx = torch.as_tensor(rng.choice(len(X), n_points, replace=False), device=device)
+    while steps < cfg.steps:
+        steps += 1
+        R = _skew_exp(w) @ base_R
+        pts = torch.einsum("sij,tj->sti", R, X[idx]) + t[:, None]
+        loss = _descriptor_loss(model, latent, pts, Z[idx])
+        with torch.no_grad():
+            improved = loss < best_loss * (1 - 1e-4)
+            best_loss = torch.where(improved, loss, best_loss)
+            best_R[improved], best_t[improved] = R[improved], t[improved]
+            stale = 0 if bool(improved.any()) else stale + 1
+        if stale >= cfg.patience:
+            break
+        opt.zero_grad()
+        loss.sum().backward()
+        opt.step()
+    timings["refine_s"] = time.perf_counter() - start
+    order = best_loss.argsort().cpu().numpy()
+    poses = np.tile(np.eye(4), (len(order), 1, 1))
+    poses[:, :3, :3] = best_R.detach().cpu().numpy()[order]
+    poses[:, :3, 3] = best_t.detach().cpu().numpy()[order]
+    # re-orthonormalise: float32 products drift a little from SO(3)
+    U, _, Vt = np.linalg.svd(poses[:, :3, :3])
+    poses[:, :3, :3] = U @ Vt
+    return LocalizeResult(poses, best_loss.detach().cpu().numpy()[order].astype(np.float64), timings, steps)

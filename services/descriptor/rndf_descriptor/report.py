@@ -1,0 +1,152 @@
+"""`rndf report ndf`: the shipped weights' quality figures, recomputed in a few minutes.
+
+Per category, on test instances (never trained on):
+  sdf_l1 (mm, queries within 5 mm of the surface) and iou (occupancy of the box queries);
+  equivariance_rel_err: |f(R X + t | R P + t) - f(X | P)| / |f(X | P)| for random (R, t);
+  keypoint_transfer_mm: a semantic point's descriptor on one instance, searched by nearest
+  descriptor over points around another instance in another pose; median error to its truth.
+And on the real scanned meshes beside the checkout: near-surface SDF error of clouds rendered
+the same way, and transfer of a point from procedural instances to them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from rndf_descriptor.density import DEFAULT_POINTS, normalize_density
+from rndf_descriptor.model import NDF
+from rndf_descriptor.training import CloudSet, evaluate_sdf
+from rndf_descriptor.weights import WEIGHTS_DIR, load_weights
+
+# which stored keypoint each category transfers; pegs are interchangeable, so the nearest peg
+# tip of the target counts (a rack with three pegs has three right answers)
+TRANSFER_KEYPOINT = {
+    "mug": "handle_centre",
+    "bowl": "cavity_bottom",
+    "bottle": "cap_centre",
+    "rack": "peg0_tip",
+    "container": "floor_centre",
+}
+# the procedural point transferred to real meshes, whose truth there is their `top_centre` (the
+# centre of the topmost ring of vertices: a mug's or bowl's rim, a bottle's cap, a box's rim)
+REAL_KEYPOINT = {"mug": "rim_centre", "bowl": "rim_centre", "bottle": "cap_centre", "container": "rim_centre"}
+
+
+def _models(weights: Path | None) -> dict[str, tuple[NDF, str]]:
+    files = [weights] if weights else sorted(WEIGHTS_DIR.glob("*.safetensors"))
+    out: dict[str, tuple[NDF, str]] = {}
+    for f in files:
+        model, meta = load_weights(f)
+        for c in meta["info"].get("training", {}).get("categories", []):
+            out.setdefault(c, (model, meta["version"]))
+    if not out:
+        raise FileNotFoundError(f"no NDF weights in {WEIGHTS_DIR}: train them with `rndf train ndf`")
+    return out
+
+
+@torch.no_grad()
+def equivariance_error(model: NDF, points: np.ndarray, seed: int = 0, trials: int = 8) -> float:
+    rng = np.random.default_rng(seed)
+    P = torch.from_numpy(points[None].astype(np.float32))
+    X = P[:, rng.choice(P.shape[1], 128)] + torch.from_numpy(rng.normal(0, 0.01, (1, 128, 3)).astype(np.float32))
+    base = model.descriptors(model.encode(P), X)
+    errs = []
+    for _ in range(trials):
+        R = torch.from_numpy(Rotation.random(random_state=rng).as_matrix().astype(np.float32))
+        t = torch.from_numpy(rng.uniform(-0.5, 0.5, 3).astype(np.float32))
+        moved = model.descriptors(model.encode(P @ R.T + t), X @ R.T + t)
+        errs.append(float((moved - base).norm() / base.norm()))
+    return float(np.mean(errs))
+
+
+@torch.no_grad()
+def transfer_point(
+    model: NDF, src_cloud: np.ndarray, src_point: np.ndarray, dst_cloud: np.ndarray, candidates: int = 4000, seed: int = 0
+) -> np.ndarray:
+    """The point around dst_cloud whose descriptor is nearest (L1) to src_point's on src_cloud."""
+    rng = np.random.default_rng(seed)
+    src = model.encode(torch.from_numpy(src_cloud[None].astype(np.float32)))
+    target = model.descriptors(src, torch.from_numpy(src_point[None, None].astype(np.float32)))[0, 0]
+    lo, hi = dst_cloud.min(0) - 0.04, dst_cloud.max(0) + 0.04
+    cand = rng.uniform(lo, hi, (candidates, 3)).astype(np.float32)
+    dst = model.encode(torch.from_numpy(dst_cloud[None].astype(np.float32)))
+    desc = torch.cat([model.descriptors(dst, c[None])[0] for c in torch.from_numpy(cand).split(1000)])
+    return cand[int((desc - target).abs().sum(-1).argmin())]
+
+
+def _keypoint_errors(model: NDF, data_dir: Path, category: str, pairs: int) -> list[float]:
+    shards = sorted((data_dir / "test" / category).glob("shard_*.npz"))
+    with np.load(shards[0]) as d:
+        names = list(d["keypoint_names"])
+        keypoints, raw = d["keypoints"], d["points"]
+        instances = d["instances"]
+    clouds = [normalize_density(c, DEFAULT_POINTS, seed=i) for i, c in enumerate(raw[: 2 * pairs + 8])]
+    kp = TRANSFER_KEYPOINT[category]
+    truth_cols = [i for i, n in enumerate(names) if (n.endswith("_tip") if category == "rack" else n == kp)]
+    src_col = names.index(kp)
+    errors = []
+    rng = np.random.default_rng(0)
+    for _ in range(pairs):
+        a, b = rng.choice(len(clouds), 2, replace=False)
+        if instances[a] == instances[b] or np.isnan(keypoints[a, src_col]).any():
+            continue
+        found = transfer_point(model, clouds[a], keypoints[a, src_col], clouds[b], seed=int(a))
+        truths = keypoints[b, truth_cols]
+        truths = truths[~np.isnan(truths).any(1)]
+        errors.append(float(np.linalg.norm(truths - found, axis=1).min() * 1000))
+    return errors
+
+
+@torch.no_grad()
+def _real_figures(model: NDF, category: str, real_dir: Path, seed: int = 0) -> dict:
+    """Clouds of the real meshes rendered as training clouds are; SDF error and point transfer."""
+    from rndf_sim.dataset import make_sample
+    from rndf_sim.objects import SPLITS, load_mesh_directory, make_object
+
+    rng = np.random.default_rng(seed)
+    objs = load_mesh_directory(real_dir / category, category)
+    sdf_errs, transfer = [], []
+    for obj in objs:
+        sample = make_sample(obj, rng)
+        cloud = normalize_density(sample["points"], 256)
+        q = torch.from_numpy(sample["queries"][None])
+        pred = model(torch.from_numpy(cloud[None]), q)[0].numpy()
+        near = np.abs(sample["sdf"]) < 0.005
+        sdf_errs.append(float(np.abs(pred - sample["sdf"])[near].mean() * 1000))
+        kp = REAL_KEYPOINT[category]
+        truth = sample["keypoints"]["top_centre"]
+        src_obj = make_object(category, SPLITS["test"][0])
+        src = make_sample(src_obj, rng)
+        found = transfer_point(model, normalize_density(src["points"], 256), src["keypoints"][kp], cloud)
+        transfer.append(float(np.linalg.norm(found - truth) * 1000))
+    return {
+        "objects": [o.name for o in objs],
+        "sdf_l1": float(np.mean(sdf_errs)),
+        "keypoint_transfer_mm": float(np.median(transfer)),
+        "keypoint": REAL_KEYPOINT[category],
+    }
+
+
+def report(data_dir: Path, real_dir: Path | None = None, samples: int = 64, weights: Path | None = None) -> dict:
+    out: dict[str, dict] = {}
+    for category, (model, version) in sorted(_models(weights).items()):
+        test = CloudSet(data_dir, "test", (category,))
+        sdf = evaluate_sdf(model, test, samples=samples)
+        errors = _keypoint_errors(model, data_dir, category, pairs=max(8, samples // 4))
+        entry = {
+            "model": version,
+            "sdf_l1": round(sdf["sdf_l1_mm"], 3),
+            "iou": round(sdf["iou"], 4),
+            "equivariance_rel_err": equivariance_error(model, test.points[0]),
+            "keypoint_transfer_mm": round(float(np.median(errors)), 2),
+            "keypoint": TRANSFER_KEYPOINT[category],
+            "keypoint_within_20mm": round(float(np.mean(np.array(errors) < 20)), 3),
+        }
+        if real_dir is not None and category in REAL_KEYPOINT and (real_dir / category).is_dir():
+            entry["real"] = _real_figures(model, category, real_dir)
+        out[category] = entry
+    return out

@@ -1,0 +1,93 @@
+"""The descriptor core with the shipped weights: validation, descriptors, and localisation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from rndf_descriptor.core import DescriptorCore
+from rndf_descriptor.localize import LocalizeConfig
+from rndf_protocol import InvalidArgument
+from rndf_protocol.messages import DescriptorsRequest, EncodeRequest, LocalizeRequest, Pose
+from rndf_sim.dataset import render_cloud
+from rndf_sim.objects import CATEGORIES, make_object
+
+
+@pytest.fixture(scope="module")
+def core():
+    return DescriptorCore(device="cpu")
+
+
+def _cloud(category: str, instance: int, T: np.ndarray | None = None, seed: int = 0) -> np.ndarray:
+    mesh = make_object(category, instance).mesh.copy()
+    if T is not None:
+        mesh.apply_transform(T)
+    centre = mesh.bounds.mean(0)
+    mesh.apply_translation(-centre)
+    return render_cloud(mesh, np.random.default_rng(seed), 4, False) + centre
+
+
+def test_shipped_weights_cover_every_category(core):
+    assert core.categories == sorted(CATEGORIES)
+
+
+@pytest.mark.parametrize(
+    ("points", "message"),
+    [
+        (np.zeros((0, 3)), "at least 32"),
+        (np.zeros((10, 3)), "at least 32"),
+        (np.random.default_rng(0).normal(0, 100.0, (500, 3)), "spans"),
+        (np.zeros((500, 3)), "spans"),
+    ],
+)
+def test_bad_clouds_are_invalid_argument(core, points, message):
+    with pytest.raises(InvalidArgument, match=message):
+        core.encode(EncodeRequest("mug", points))
+
+
+def test_nan_and_unknown_category(core):
+    pts = np.random.default_rng(0).normal(0, 0.05, (300, 3))
+    bad = pts.copy()
+    bad[3, 0] = np.nan
+    with pytest.raises(InvalidArgument, match="NaN"):
+        core.encode(EncodeRequest("mug", bad))
+    with pytest.raises(InvalidArgument, match="unknown 'teapot'"):
+        core.encode(EncodeRequest("teapot", pts))
+
+
+def test_descriptors_shape_and_version(core):
+    pts = _cloud("mug", 1020)
+    reply = core.descriptors(DescriptorsRequest("mug", pts, pts[:10]))
+    assert reply.descriptors.shape == (10, 640) and reply.model_version.startswith("ndf_shared@")
+    enc = core.encode(EncodeRequest("mug", pts))
+    assert enc.latent.shape == (128, 3)
+
+
+def test_localize_recovers_a_known_rigid_motion(core):
+    """The same cloud moved by a known T: the pose found for the target descriptors is T."""
+    cloud = _cloud("mug", 1021)
+    obj = make_object("mug", 1021)
+    rng = np.random.default_rng(3)
+    query = obj.keypoints["handle_centre"] + rng.normal(0, 0.015, (64, 3))
+    target = core.descriptors(DescriptorsRequest("mug", cloud, query)).descriptors
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("xyz", [0.7, -0.4, 2.1]).as_matrix()
+    T[:3, 3] = [0.3, -0.2, 0.1]
+    moved = cloud @ T[:3, :3].T + T[:3, 3]
+    reply = core.localize(LocalizeRequest("mug", moved, query, target, seed=1))
+    best = reply.poses[0]
+    found_points = query @ best[:3, :3].T + best[:3, 3]
+    true_points = query @ T[:3, :3].T + T[:3, 3]
+    assert np.median(np.linalg.norm(found_points - true_points, axis=1)) < 0.01
+    assert reply.losses[0] <= reply.losses[-1] and len(reply.poses) == LocalizeConfig().refine_starts
+
+
+def test_localize_validates_its_inputs(core):
+    cloud = _cloud("bowl", 1022)
+    with pytest.raises(InvalidArgument, match="rows for"):
+        core.localize(LocalizeRequest("bowl", cloud, np.zeros((5, 3)), np.zeros((4, 640))))
+    with pytest.raises(InvalidArgument, match="columns"):
+        core.localize(LocalizeRequest("bowl", cloud, np.zeros((5, 3)), np.zeros((5, 7))))
+    with pytest.raises(InvalidArgument, match="query_points"):
+        core.localize(LocalizeRequest("bowl", cloud, np.zeros((0, 3)), np.zeros((0, 640)), reference=Pose.identity()))

@@ -1,0 +1,91 @@
+"""The VN-NDF: exact SE(3) equivariance, the degenerate-encoder fix, density normalisation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from rndf_descriptor.density import normalize_density
+from rndf_descriptor.model import NDF, NDFConfig, knn_edge_features
+from rndf_sim.dataset import render_cloud
+from rndf_sim.objects import make_object
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return NDF().eval()
+
+
+def _mug_cloud(seed: int = 0) -> np.ndarray:
+    obj = make_object("mug", 1010)
+    mesh = obj.mesh.copy()
+    mesh.apply_translation(-mesh.bounds.mean(0))
+    return normalize_density(render_cloud(mesh, np.random.default_rng(seed), 3, False), 256)
+
+
+@torch.no_grad()
+def test_descriptors_are_se3_equivariant(model):
+    rng = np.random.default_rng(1)
+    P = torch.from_numpy(_mug_cloud()[None])
+    X = torch.from_numpy(rng.normal(0, 0.05, (1, 200, 3)).astype(np.float32))
+    base = model.descriptors(model.encode(P), X)
+    assert base.shape == (1, 200, NDFConfig().descriptor_dim)
+    for _ in range(5):
+        R = torch.from_numpy(Rotation.random(random_state=rng).as_matrix().astype(np.float32))
+        t = torch.from_numpy(rng.uniform(-1, 1, 3).astype(np.float32))
+        moved = model.descriptors(model.encode(P @ R.T + t), X @ R.T + t)
+        assert float((moved - base).norm() / base.norm()) < 1e-4
+
+
+@torch.no_grad()
+def test_latent_rotates_with_the_cloud(model):
+    P = torch.from_numpy(_mug_cloud()[None])
+    R = torch.from_numpy(Rotation.from_euler("xyz", [0.3, -1.1, 2.0]).as_matrix().astype(np.float32))
+    z, z_rot = model.encode(P).z, model.encode(P @ R.T).z
+    torch.testing.assert_close(z @ R.T, z_rot, atol=1e-4, rtol=1e-4)
+
+
+def test_edge_features_make_the_encoder_see_shape(model):
+    """Without local edge features a VN-PointNet's pooled vectors are degenerate (parallel to p,
+    mean zero over a centred cloud). With them, two different shapes give different latents."""
+    P = torch.from_numpy(_mug_cloud()[None])
+    feat = knn_edge_features(P - P.mean(1, keepdim=True), 16)
+    assert feat.shape == (1, 3, 3, 256, 16)
+    bowl = make_object("bowl", 1010).mesh.copy()
+    bowl.apply_translation(-bowl.bounds.mean(0))
+    Q = torch.from_numpy(normalize_density(render_cloud(bowl, np.random.default_rng(0), 3, False), 256)[None])
+    with torch.no_grad():
+        za, zb = model.encode(P).z, model.encode(Q).z
+    assert float((za - zb).norm() / za.norm()) > 0.05
+
+
+def test_density_normalisation_removes_the_render_density():
+    """The same surface seen densely (near camera) and sparsely (far): after normalisation the
+    clouds cover the surface the same way."""
+    obj = make_object("mug", 1011)
+    mesh = obj.mesh.copy()
+    mesh.apply_translation(-mesh.bounds.mean(0))
+    dense = render_cloud(mesh, np.random.default_rng(5), 4, False)
+    sparse = dense[np.random.default_rng(0).random(len(dense)) < 0.25]
+    a, b = normalize_density(dense, 256), normalize_density(sparse, 256)
+    assert a.shape == b.shape == (256, 3) and a.dtype == np.float32
+    from scipy.spatial import cKDTree
+
+    gap = cKDTree(a).query(b)[0].mean()
+    raw_gap = cKDTree(dense[:256]).query(sparse[:256])[0].mean()
+    assert gap < 0.006 and gap < raw_gap
+
+
+def test_too_few_points_are_padded_not_dropped():
+    pts = np.random.default_rng(0).normal(0, 0.03, (40, 3))
+    out = normalize_density(pts, 256)
+    assert out.shape == (256, 3)
+    assert set(map(tuple, out.round(6))) <= set(map(tuple, pts.astype(np.float32).round(6)))
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ValueError, match="NDFConfig.latent"):
+        NDFConfig(latent=0)

@@ -1,0 +1,66 @@
+"""Training on a tiny generated dataset: the loss falls, checkpoints resume, weights round-trip."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from rndf_descriptor.model import NDFConfig
+from rndf_descriptor.training import TrainConfig, train
+from rndf_descriptor.weights import load_weights
+from rndf_sim.dataset import DatasetSpec, generate
+
+SMALL = NDFConfig(edge_channels=8, neighbours=8, hidden=16, encoder_blocks=1, latent=16, decoder_width=32, decoder_blocks=2)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ndf")
+    for split in ("train", "test"):
+        generate(DatasetSpec("bowl", 12, root, split=split, seed=2), workers=1)
+    return root
+
+
+def _cfg(data, tmp_path, steps):
+    return TrainConfig(
+        ("bowl",),
+        data,
+        tmp_path / "run",
+        tmp_path / "ndf.safetensors",
+        batch=4,
+        queries=128,
+        lr=2e-3,
+        max_steps=steps,
+        checkpoint_every=10,
+        eval_every=10,
+        log_every=5,
+        threads=1,
+        model=SMALL,
+    )
+
+
+def test_loss_falls_and_training_resumes(data, tmp_path):
+    first = train(_cfg(data, tmp_path, 20))
+    ckpt = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
+    assert ckpt["step"] == 20
+    second = train(_cfg(data, tmp_path, 40))  # resumes at 20, stops at 40
+    ckpt = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
+    assert ckpt["step"] == 40 and second["step"] == 40
+    losses = [h["loss"] for h in ckpt["history"] if "loss" in h]
+    assert len(losses) == 8, "one logged loss per 5 steps, across both runs"
+    assert np.mean(losses[-2:]) < 0.8 * np.mean(losses[:2]), losses
+    assert first["sdf_l1_mm"] > 0
+    assert (tmp_path / "run" / "loss.png").stat().st_size > 1000
+
+
+def test_exported_weights_reproduce_the_model(data, tmp_path):
+    train(_cfg(data, tmp_path, 10))
+    model, meta = load_weights(tmp_path / "ndf.safetensors")
+    assert meta["info"]["training"]["categories"] == ["bowl"] and meta["version"].startswith("ndf@")
+    state = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["model"]
+    for k, v in model.state_dict().items():
+        torch.testing.assert_close(v, state[k])
+    pts = torch.from_numpy(np.random.default_rng(0).normal(0, 0.05, (1, 64, 3)).astype(np.float32))
+    with torch.no_grad():
+        assert model(pts, pts).shape == (1, 64)
