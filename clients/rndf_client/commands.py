@@ -73,6 +73,13 @@ def _status(args: argparse.Namespace) -> int:
     return 0 if rows else 1
 
 
+def _results(args: argparse.Namespace) -> int:
+    from rndf_client.results import write_results
+
+    print(write_results(Path(args.dir), Path(args.out)))
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     up = sub.add_parser("up", help="start a local Zenoh router and every service, and watch them")
     up.add_argument("--port", type=int, default=None, help="router port (default from deploy/services.toml)")
@@ -84,3 +91,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--connect", default=None, help="router endpoint, e.g. tcp/127.0.0.1:7447")
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=_status)
+    res = sub.add_parser("results", help="regenerate docs/RESULTS.md from the saved benchmark records")
+    res.add_argument("--dir", default="docs/results")
+    res.add_argument("--out", default="docs/RESULTS.md")
+    res.set_defaults(func=_results)

@@ -24,16 +24,47 @@ def _train(args: argparse.Namespace) -> int:
         threads=args.threads,
         seed=args.seed,
     )
-    train(cfg)
+    summary = train(cfg)
+    if args.plot:
+        import shutil
+
+        shutil.copyfile(cfg.run_dir / "loss.png", args.plot)
+    if args.save:
+        from rndf_client.results import save_record
+
+        save_record(
+            args.save,
+            f"NDF training ({args.name})",
+            {"training": summary},
+            "Trained on this 2-core CPU; sdf_l1_mm / iou on 512 test clouds.",
+        )
     return 0
 
 
 def _report(args: argparse.Namespace) -> int:
-    from rndf_descriptor.report import report
+    from rndf_descriptor.report import localize_benchmark, report
 
-    figures = report(Path(args.data), Path(args.real_meshes) if args.real_meshes else None, samples=args.samples)
-    print(json.dumps(figures, indent=2 if not args.json else None))
+    if args.model == "localize":
+        figures = {c: localize_benchmark(c, problems=args.problems) for c in args.categories}
+    else:
+        figures = report(Path(args.data), Path(args.real_meshes) if args.real_meshes else None, samples=args.samples)
+    print(json.dumps(figures, indent=None if args.json else 2))
+    if args.save:
+        from rndf_client.results import save_record
+
+        title = (
+            "NDF quality (test instances and real meshes)"
+            if args.model == "ndf"
+            else "Pose localisation: default search vs reference settings"
+        )
+        save_record(args.save, title, figures, NOTES[args.model])
     return 0
+
+
+NOTES = {
+    "ndf": "sdf_l1: mm, queries within 5 mm of the surface; iou: occupancy of the box queries; equivariance_rel_err: relative change of descriptors under a random SE(3) motion of cloud and points; keypoint_transfer_mm: median error of nearest-descriptor transfer of `keypoint` between two test instances in random poses (rack: nearest peg tip). real.*: the scanned meshes in ../shared/real-meshes, rendered like training clouds; real transfer is procedural rim/cap point -> the real mesh's top centre.",
+    "localize": "Query points (500) around the keypoint of one upright test instance; the other test instance in a uniformly random pose; success: the found pose carries the keypoint within 20 mm of its truth. Timings on this 2-core CPU, single process.",
+}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -49,11 +80,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     train.add_argument("--batch", type=int, default=16)
     train.add_argument("--threads", type=int, default=2)
     train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--plot", default=None, help="copy the loss curves PNG here, e.g. docs/results/ndf_training.png")
+    train.add_argument("--save", default=None, help="save the training summary for `rndf results`")
     train.set_defaults(func=_train)
     rep = sub.add_parser("report", help="recompute a model's quality figures (ndf)")
-    rep.add_argument("model", choices=["ndf"])
+    rep.add_argument("model", choices=["ndf", "localize"])
+    rep.add_argument("--categories", nargs="+", default=["mug", "rack"], choices=CATEGORIES, help="for localize")
+    rep.add_argument("--problems", type=int, default=6, help="for localize")
     rep.add_argument("--data", default="data/ndf")
     rep.add_argument("--real-meshes", default="../shared/real-meshes")
     rep.add_argument("--samples", type=int, default=64)
     rep.add_argument("--json", action="store_true")
+    rep.add_argument("--save", default=None, help="also save a record for `rndf results`, e.g. docs/results/ndf.json")
     rep.set_defaults(func=_report)

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from rndf_descriptor.batching import Batcher
 from rndf_descriptor.density import normalize_density
 from rndf_descriptor.localize import LocalizeConfig, localize
 from rndf_descriptor.model import NDF, Latent
@@ -39,6 +40,7 @@ class DescriptorCore:
     ) -> None:
         self.device = resolve_device(device)
         self.search = search
+        self.batcher = Batcher()
         self.points = points
         self.min_points = min_points
         files = [Path(weights)] if weights else sorted(WEIGHTS_DIR.glob("*.safetensors"))
@@ -73,23 +75,23 @@ class DescriptorCore:
             raise InvalidArgument(f"points: the cloud spans {extent:.4f} m; expected one object in metres (1 mm - 2 m)")
         return torch.from_numpy(normalize_density(points, self.points))[None].to(self.device)
 
-    @torch.no_grad()
-    def latent(self, category: str, points: np.ndarray) -> tuple[NDF, Latent, str]:
+    def latent(self, category: str, points: np.ndarray, queries: np.ndarray | None = None) -> tuple[NDF, Latent, torch.Tensor | None, str]:
+        """Encode (and describe `queries`), batched with concurrent callers."""
         cloud = self.prepare(points)
         model, version = self.model(category)
-        return model, model.encode(cloud), version
+        q = None if queries is None else torch.as_tensor(np.asarray(queries, np.float32), device=self.device)[None]
+        latent, desc = self.batcher.submit(model, cloud, q)
+        return model, latent, desc, version
 
     def encode(self, req: EncodeRequest) -> EncodeReply:
-        _, latent, version = self.latent(req.category, req.points)
+        _, latent, _, version = self.latent(req.category, req.points)
         return EncodeReply(latent.z[0].cpu().numpy().astype(np.float32), latent.centre[0].cpu().numpy().astype(np.float64), version)
 
-    @torch.no_grad()
     def descriptors(self, req: DescriptorsRequest) -> DescriptorsReply:
         if len(req.queries) == 0:
             raise InvalidArgument("queries: at least one query point is needed")
-        model, latent, version = self.latent(req.category, req.points)
-        q = torch.as_tensor(np.asarray(req.queries, np.float32), device=self.device)[None]
-        return DescriptorsReply(model.descriptors(latent, q)[0].cpu().numpy(), version)
+        _, _, desc, version = self.latent(req.category, req.points, req.queries)
+        return DescriptorsReply(desc[0].cpu().numpy(), version)
 
     def localize(self, req: LocalizeRequest) -> LocalizeReply:
         if len(req.query_points) == 0:
@@ -98,7 +100,7 @@ class DescriptorCore:
             raise InvalidArgument(f"target_descriptors: {len(req.target_descriptors)} rows for {len(req.query_points)} query points")
         if req.starts < 0:
             raise InvalidArgument(f"starts: must be >= 0, got {req.starts}")
-        model, latent, version = self.latent(req.category, req.points)
+        model, latent, _, version = self.latent(req.category, req.points)
         if req.target_descriptors.shape[1] != model.cfg.descriptor_dim:
             raise InvalidArgument(
                 f"target_descriptors: {req.target_descriptors.shape[1]} columns, this model's descriptors have {model.cfg.descriptor_dim}"

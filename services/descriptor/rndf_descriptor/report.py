@@ -11,6 +11,7 @@ the same way, and transfer of a point from procedural instances to them.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -150,3 +151,50 @@ def report(data_dir: Path, real_dir: Path | None = None, samples: int = 64, weig
             entry["real"] = _real_figures(model, category, real_dir)
         out[category] = entry
     return out
+
+
+def localize_benchmark(category: str = "mug", problems: int = 6, seed: int = 0, configs: dict | None = None) -> dict:
+    """Time and success of pose localisation, default search vs the reference settings, on the
+    same problems: query points around a semantic point of one test instance (upright), the
+    other instance in a uniformly random pose; success when the found pose carries that point
+    within 20 mm of its truth on the other instance."""
+    from rndf_descriptor.core import DescriptorCore
+    from rndf_descriptor.localize import LocalizeConfig, localize
+    from rndf_sim.dataset import render_cloud
+    from rndf_sim.objects import SPLITS, make_object
+
+    configs = configs or {"default": LocalizeConfig(), "reference": LocalizeConfig.reference()}
+    core = DescriptorCore(device="cpu")
+    kp = TRANSFER_KEYPOINT[category]
+    rng = np.random.default_rng(seed)
+    ids = rng.choice(SPLITS["test"], 2 * problems, replace=False)
+    out: dict[str, dict] = {name: {"seconds": [], "errors_mm": []} for name in configs}
+    for k in range(problems):
+        src, dst = make_object(category, int(ids[2 * k])), make_object(category, int(ids[2 * k + 1]))
+        src_cloud = render_cloud(src.mesh, rng, 4, False)
+        query = src.keypoints[kp] + rng.normal(0, 0.015, (500, 3))
+        model, _, desc, _ = core.latent(category, src_cloud, query)
+        T = np.eye(4)
+        T[:3, :3] = Rotation.random(random_state=rng).as_matrix()
+        T[:3, 3] = rng.uniform(-0.3, 0.3, 3)
+        mesh = dst.mesh.copy()
+        mesh.apply_transform(T)
+        dst_cloud = render_cloud(mesh, rng, 4, False)
+        _, dst_latent, _, _ = core.latent(category, dst_cloud)
+        truth = T[:3, :3] @ dst.keypoints[kp] + T[:3, 3]
+        for name, cfg in configs.items():
+            start = time.perf_counter()
+            res = localize(model, dst_latent, dst_cloud, query, desc[0].numpy(), cfg)
+            out[name]["seconds"].append(time.perf_counter() - start)
+            best = res.poses[0]
+            out[name]["errors_mm"].append(float(np.linalg.norm(best[:3, :3] @ src.keypoints[kp] + best[:3, 3] - truth) * 1000))
+    summary = {}
+    for name, r in out.items():
+        errs = np.array(r["errors_mm"])
+        summary[name] = {
+            "median_s": float(np.median(r["seconds"])),
+            "success": f"{int((errs < 20).sum())}/{len(errs)}",
+            "median_error_mm": float(np.median(errs)),
+        }
+    summary["speedup"] = summary["reference"]["median_s"] / summary["default"]["median_s"] if "reference" in summary else None
+    return {"category": category, "keypoint": kp, "problems": problems, **summary}

@@ -91,3 +91,20 @@ def test_localize_validates_its_inputs(core):
         core.localize(LocalizeRequest("bowl", cloud, np.zeros((5, 3)), np.zeros((5, 7))))
     with pytest.raises(InvalidArgument, match="query_points"):
         core.localize(LocalizeRequest("bowl", cloud, np.zeros((0, 3)), np.zeros((0, 640)), reference=Pose.identity()))
+
+
+def test_concurrent_requests_are_batched_and_answered_correctly(core):
+    from concurrent.futures import ThreadPoolExecutor
+
+    clouds = [_cloud(c, 1030 + i) for i, c in enumerate(["mug", "mug", "bowl", "mug", "rack", "mug", "bottle", "mug"])]
+    cats = ["mug", "mug", "bowl", "mug", "rack", "mug", "bottle", "mug"]
+    alone = [core.descriptors(DescriptorsRequest(c, p, p[: 5 + i])).descriptors for i, (c, p) in enumerate(zip(cats, clouds, strict=True))]
+    before = core.batcher.batches_run
+    with ThreadPoolExecutor(8) as pool:
+        together = list(
+            pool.map(lambda i: core.descriptors(DescriptorsRequest(cats[i], clouds[i], clouds[i][: 5 + i])).descriptors, range(8))
+        )
+    for a, b in zip(alone, together, strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-5)
+    assert core.batcher.batches_run - before < 8, "concurrent requests must share forward passes"
+    assert core.batcher.largest_batch > 1

@@ -87,5 +87,5 @@ def test_too_few_points_are_padded_not_dropped():
 
 
 def test_config_errors_name_the_field():
-    with pytest.raises(ValueError, match="NDFConfig.latent"):
+    with pytest.raises(ValueError, match=r"NDFConfig\.latent"):
         NDFConfig(latent=0)

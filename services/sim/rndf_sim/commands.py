@@ -21,9 +21,22 @@ def _dataset(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
     start = time.time()
-    paths = generate(spec, workers=args.workers)
+    generate(spec, workers=args.workers)
     minutes = (time.time() - start) / 60
-    print(json.dumps({"shards": len(paths), "samples": args.samples, "minutes": round(minutes, 2), "out": str(paths[0].parent)}))
+    figures = {
+        "category": args.category,
+        "samples": args.samples,
+        "minutes": round(minutes, 2),
+        "samples_per_minute": round(args.samples / max(minutes, 1e-9)),
+        "workers": args.workers,
+    }
+    print(json.dumps(figures))
+    if args.save:
+        from rndf_client.results import save_record
+
+        save_record(
+            args.save, f"NDF dataset generation ({args.category})", figures, "Fresh shards only (finished shards are skipped); 2-core CPU."
+        )
     return 0
 
 
@@ -52,6 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     ds.add_argument("--meshes-only", action="store_true", help="use only --meshes, no procedural instances")
     ds.add_argument("--workers", type=int, default=2)
     ds.add_argument("--seed", type=int, default=0)
+    ds.add_argument("--save", default=None, help="save the rate for `rndf results`")
     ds.set_defaults(func=_dataset)
     ob = sub.add_parser("objects", help="draw the contact sheet of procedural instances")
     ob.add_argument("--out", default="docs/objects.png")
