@@ -1,4 +1,4 @@
-"""rndf-perception: the transport shell (its compute lands with the issue named in each verb)."""
+"""rndf-perception: fused, segmented, labelled object clouds from camera frames."""
 
 from __future__ import annotations
 
@@ -6,15 +6,16 @@ from pathlib import Path
 
 from rndf_perception import __version__
 from rndf_perception.config import PerceptionConfig
+from rndf_perception.core import PerceptionCore
 from rndf_protocol.config import load_service_config
 from rndf_protocol.messages import SegmentRequest
-from rndf_protocol.transport import run_service, unimplemented
+from rndf_protocol.transport import run_service
 
 
 def main(argv: list[str] | None = None) -> None:
     cfg = load_service_config(PerceptionConfig, "perception", Path(__file__).with_name("config.toml"), argv)
     verbs = {
-        "segment": (SegmentRequest, unimplemented("perception/segment", issue=7)),
+        "segment": (SegmentRequest, PerceptionCore(cfg).segment),
     }
     run_service("perception", __version__, verbs, workers=cfg.workers)
 

@@ -12,6 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
+from rndf_protocol.camera import backproject
+
+__all__ = ["CameraIntrinsics", "backproject", "look_at", "pixel_window", "raycast_points"]
+
 
 @dataclass(frozen=True)
 class CameraIntrinsics:
@@ -45,21 +49,6 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0,
     T[:3, :3] = np.column_stack([x, y, z])
     T[:3, 3] = eye
     return T
-
-
-def backproject(depth: np.ndarray, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
-    """(H, W) metric depth (+ optional boolean mask) -> (N, 3) world points; invalid depth dropped."""
-    h, w = depth.shape
-    v, u = np.mgrid[0:h, 0:w]
-    valid = np.isfinite(depth) & (depth > intrinsics.near) & (depth < intrinsics.far)
-    if mask is not None:
-        valid &= mask
-    z = depth[valid]
-    f = intrinsics.focal
-    x = (u[valid] + 0.5 - w / 2) * z / f
-    y = (v[valid] + 0.5 - h / 2) * z / f
-    cam = np.column_stack([x, y, z])
-    return cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
 
 
 def raycast_points(

@@ -217,5 +217,5 @@ class World:
     def object_cloud(self, role: str, frames: list[tuple[Camera, np.ndarray, np.ndarray]]) -> np.ndarray:
         """Ground-truth-segmented world-frame cloud of one object from captured frames."""
         body = self.objects[role]
-        clouds = [backproject(depth, cam.intrinsics, cam.T_world_cam, seg == body) for cam, depth, seg in frames]
+        clouds = [backproject(depth, cam.intrinsics.matrix, cam.T_world_cam, seg == body) for cam, depth, seg in frames]
         return np.concatenate(clouds) if clouds else np.zeros((0, 3))

@@ -62,7 +62,7 @@ def test_pybullet_render_matches_the_training_raycaster(world):
     T = world.place_upright("A", obj, np.random.default_rng(5))
     cam = world.cameras[0]
     depth, seg = world.render(cam)
-    rendered = backproject(depth, cam.intrinsics, cam.T_world_cam, seg == world.objects["A"])
+    rendered = backproject(depth, cam.intrinsics.matrix, cam.T_world_cam, seg == world.objects["A"])
     verts = obj.mesh.vertices @ T[:3, :3].T + T[:3, 3]
     raycast = raycast_points([(verts, obj.mesh.faces)], cam.intrinsics, cam.T_world_cam)
     assert abs(len(rendered) - len(raycast)) < 0.05 * len(raycast)

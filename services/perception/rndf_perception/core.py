@@ -1,0 +1,97 @@
+"""Perception's compute: camera frames -> clean, labelled clouds of object A and object B.
+
+fuse (back-project every frame into the world) -> crop to the workspace box -> remove the table
+plane (RANSAC, open3d) -> voxel downsample -> DBSCAN (open3d) -> keep the two largest clusters,
+absorbing small clusters near them (a handle cut off by an occlusion) and dropping the rest ->
+label A and B by side of the table (`a_side`), as the paper's setup placed them.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import open3d as o3d
+
+from rndf_perception.config import PerceptionConfig
+from rndf_protocol.camera import backproject
+from rndf_protocol.errors import InvalidArgument, NotFound
+from rndf_protocol.messages import SegmentReply, SegmentRequest
+
+
+class PerceptionCore:
+    def __init__(self, cfg: PerceptionConfig = PerceptionConfig()) -> None:
+        self.cfg = cfg
+
+    def fuse(self, req: SegmentRequest) -> np.ndarray:
+        if not req.frames:
+            raise InvalidArgument("frames: at least one camera frame is needed")
+        clouds = []
+        for i, f in enumerate(req.frames):
+            if f.depth.ndim != 2 or f.depth.size == 0:
+                raise InvalidArgument(f"frames[{i}].depth: expected a non-empty (H, W) image, got {f.depth.shape}")
+            if f.intrinsics[0, 0] <= 0 or f.intrinsics[1, 1] <= 0:
+                raise InvalidArgument(f"frames[{i}].intrinsics: focal lengths must be positive")
+            clouds.append(backproject(f.depth, f.intrinsics, f.T_world_cam.matrix))
+        return np.concatenate(clouds)
+
+    def _crop_and_deplane(self, points: np.ndarray) -> np.ndarray:
+        lo, hi = np.asarray(self.cfg.workspace_min), np.asarray(self.cfg.workspace_max)
+        points = points[np.all((points > lo) & (points < hi), axis=1)]
+        # the table top: the dominant plane near the table height
+        near_table = np.abs(points[:, 2] - self.cfg.table_height) < 0.03
+        if near_table.sum() > 100:
+            pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[near_table]))
+            (a, b, c, d), _ = pcd.segment_plane(self.cfg.plane_distance, 3, 200)
+            normal = np.array([a, b, c])
+            if abs(normal[2]) > 0.9:  # horizontal: the table, not the side of a box
+                dist = (points @ normal + d) / np.linalg.norm(normal)
+                points = points[dist * np.sign(c) > self.cfg.plane_distance]
+        else:
+            points = points[points[:, 2] > self.cfg.table_height + self.cfg.plane_distance]
+        return points
+
+    def objects(self, points: np.ndarray) -> list[np.ndarray]:
+        """Object clouds, largest first."""
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).voxel_down_sample(self.cfg.voxel)
+        pts = np.asarray(pcd.points)
+        if len(pts) == 0:
+            return []
+        labels = np.asarray(pcd.cluster_dbscan(self.cfg.cluster_eps, self.cfg.cluster_min_points))
+        clusters = [pts[labels == k] for k in range(labels.max() + 1)]
+        clusters.sort(key=len, reverse=True)
+        big = [c for c in clusters if len(c) >= self.cfg.min_object_points]
+        small = [c for c in clusters if len(c) < self.cfg.min_object_points]
+        for piece in small:
+            gaps = [np.min(np.linalg.norm(obj[:, None] - piece[None], axis=-1)) for obj in big]
+            if gaps and min(gaps) < self.cfg.merge_distance:
+                k = int(np.argmin(gaps))
+                big[k] = np.concatenate([big[k], piece])
+        return big
+
+    def segment(self, req: SegmentRequest) -> SegmentReply:
+        start = time.perf_counter()
+        roles = sorted(req.categories)
+        if roles != ["A", "B"]:
+            raise InvalidArgument(f"categories: expected roles A and B, got {roles}")
+        fused = self.fuse(req)
+        if len(fused) == 0:
+            raise NotFound("no valid depth in any frame: check the cameras")
+        objects = self.objects(self._crop_and_deplane(fused))
+        if len(objects) < 2:
+            raise NotFound(
+                f"found {len(objects)} object(s) in the workspace, expected 2 (A: {req.categories['A']}, B: {req.categories['B']}); "
+                "is one missing, out of the workspace box, or hidden from every camera?"
+            )
+        first, second = objects[0], objects[1]
+        axis = "xy".index(self.cfg.a_side[1])
+        sign = 1.0 if self.cfg.a_side[0] == "+" else -1.0
+        a, b = (first, second) if sign * first[:, axis].mean() > sign * second[:, axis].mean() else (second, first)
+        stats = {
+            "fused_points": float(len(fused)),
+            "clusters": float(len(objects)),
+            "points_A": float(len(a)),
+            "points_B": float(len(b)),
+            "seconds": time.perf_counter() - start,
+        }
+        return SegmentReply({"A": a.astype(np.float32), "B": b.astype(np.float32)}, stats)
