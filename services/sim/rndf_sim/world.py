@@ -67,31 +67,33 @@ def _quiet_stdout():
             os.close(saved)
 
 
-def collision_file(obj: ObjectInstance) -> Path:
-    """VHACD decomposition of `obj` as an OBJ of convex parts (cached by geometry digest)."""
-    folder = CACHE_DIR / "collision"
-    folder.mkdir(parents=True, exist_ok=True)
-    out = folder / f"{obj.digest}_vhacd.obj"
-    if not out.exists():
-        src = folder / f"{obj.digest}_{os.getpid()}_src.obj"
-        obj.mesh.export(src)
-        tmp = folder / f"{obj.digest}_{os.getpid()}_tmp.obj"
-        with _quiet_stdout():  # VHACD prints its progress bars to the C stdout
-            pb.vhacd(str(src), str(tmp), str(folder / "vhacd.log"), resolution=200000, concavity=0.0015, maxNumVerticesPerCH=48)
-        os.replace(tmp, out)
-        src.unlink(missing_ok=True)
-    return out
-
-
-def visual_file(obj: ObjectInstance) -> Path:
-    folder = CACHE_DIR / "visual"
+def _cached(obj: ObjectInstance, kind: str, write) -> Path:
+    """`CACHE_DIR/kind/<digest>.obj`, made once by `write(tmp_path)` and renamed into place."""
+    folder = CACHE_DIR / kind
     folder.mkdir(parents=True, exist_ok=True)
     out = folder / f"{obj.digest}.obj"
     if not out.exists():
         tmp = folder / f"{obj.digest}_{os.getpid()}_tmp.obj"
-        obj.mesh.export(tmp)
+        write(tmp)
         os.replace(tmp, out)
     return out
+
+
+def visual_file(obj: ObjectInstance) -> Path:
+    return _cached(obj, "visual", obj.mesh.export)
+
+
+def collision_file(obj: ObjectInstance) -> Path:
+    """VHACD decomposition of `obj` as an OBJ of convex parts (cached by geometry digest)."""
+
+    def decompose(tmp: Path) -> None:
+        with _quiet_stdout():  # VHACD prints its progress bars to the C stdout
+            pb.vhacd(
+                str(visual_file(obj)), str(tmp), str(tmp.with_suffix(".log")), resolution=200000, concavity=0.0015, maxNumVerticesPerCH=48
+            )
+        tmp.with_suffix(".log").unlink(missing_ok=True)
+
+    return _cached(obj, "collision", decompose)
 
 
 class World:
