@@ -47,6 +47,14 @@ def _objects(args: argparse.Namespace) -> int:
     return 0
 
 
+def _demos(args: argparse.Namespace) -> int:
+    from rndf_sim.demos import make_demos
+
+    paths = make_demos(args.task, args.count, Path(args.out) / args.task, seed=args.seed)
+    print(json.dumps({"task": args.task, "demos": len(paths), "out": str(paths[0].parent)}))
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from rndf_sim.demo import demo
 
@@ -71,8 +79,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     ob.add_argument("--out", default="docs/objects.png")
     ob.add_argument("--per-category", type=int, default=8)
     ob.set_defaults(func=_objects)
-    from rndf_sim.demo import TASKS
+    from rndf_sim.task_table import RELATIONS as TASKS
 
+    dm = sub.add_parser("demos", help="record demonstrations of a task in the simulated world")
+    dm.add_argument("--task", required=True, choices=list(TASKS))
+    dm.add_argument("--count", type=int, default=10)
+    dm.add_argument("--out", default="demos")
+    dm.add_argument("--seed", type=int, default=0)
+    dm.set_defaults(func=_demos)
     de = sub.add_parser("demo", help="one simulated pick-and-place episode through the services")
     de.add_argument("--task", default="mug_on_rack", choices=list(TASKS))
     de.add_argument("--seed", type=int, default=0)

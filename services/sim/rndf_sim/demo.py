@@ -35,9 +35,8 @@ from rndf_protocol.messages import (
 )
 from rndf_protocol.transport import SessionConfig, call, live_services, open_session
 from rndf_sim.objects import SPLITS
+from rndf_sim.task_table import relation
 from rndf_sim.world import TABLE_HEIGHT, WORKSPACE_CENTRE
-
-TASKS = {"mug_on_rack": ("rack", "mug"), "bowl_on_mug": ("mug", "bowl"), "bottle_in_container": ("container", "bottle")}
 
 
 @dataclass
@@ -63,7 +62,8 @@ class Episode:
 
 def scene(task: str, seed: int) -> ResetRequest:
     """Unseen (test-split) instances of the task's two categories, A left and B right of the arm."""
-    cat_a, cat_b = TASKS[task]
+    rel = relation(task)
+    cat_a, cat_b = rel.category_A, rel.category_B
     rng = np.random.default_rng(seed)
     objects = {}
     for role, category, y in (("A", cat_a, 0.18), ("B", cat_b, -0.18)):
@@ -77,7 +77,7 @@ def scene(task: str, seed: int) -> ResetRequest:
 
 def run_episode(session, task: str, seed: int, timeout: float = 60.0) -> Episode:
     ep = Episode(task, seed)
-    cat_a, cat_b = TASKS[task]
+    cat_a, cat_b = relation(task).category_A, relation(task).category_B
     try:
         ep.run("scene", lambda: call(session, keys.verb("sim", "reset"), scene(task, seed), ResetReply, timeout))
         frames = ep.run("capture", lambda: call(session, keys.verb("sim", "capture"), CaptureRequest(cameras=4), CaptureReply, timeout))

@@ -130,7 +130,16 @@ class World:
         com = obj.mesh.center_mass if obj.mesh.is_volume else obj.mesh.centroid
         pos, quat = pose_to_pb(T_world_obj)
         body = pb.createMultiBody(mass, col, vis, pos, quat, baseInertialFramePosition=list(com), physicsClientId=self.client)
-        pb.changeDynamics(body, -1, lateralFriction=0.8, rollingFriction=0.001, spinningFriction=0.001, physicsClientId=self.client)
+        # no sleeping: a body at rest must still respond when we move it (judge, flip test)
+        pb.changeDynamics(
+            body,
+            -1,
+            lateralFriction=0.8,
+            rollingFriction=0.001,
+            spinningFriction=0.001,
+            activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING,
+            physicsClientId=self.client,
+        )
         self.objects[role] = body
         self.set_pose(role, T_world_obj)  # PyBullet's base pose is the inertial frame's: set it through ours
         return body

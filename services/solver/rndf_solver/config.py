@@ -9,4 +9,10 @@ from rndf_protocol.config import ServiceConfig
 
 @dataclass(frozen=True)
 class SolverConfig(ServiceConfig):
-    """The shared fields only, until this service's compute lands."""
+    task_dir: str = "~/.local/share/rndf/tasks"  # taught tasks; searched before the shipped ones
+    descriptor_timeout_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.descriptor_timeout_s <= 0:
+            raise ValueError(f"SolverConfig.descriptor_timeout_s: must be positive, got {self.descriptor_timeout_s}")

@@ -1,24 +1,32 @@
-"""rndf-solver: the transport shell (its compute lands with the issue named in each verb)."""
+"""rndf-solver: R-NDF solve / teach / tasks over Zenoh; every solve is published on rndf/place_pose."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from rndf_protocol import encode, keys
 from rndf_protocol.config import load_service_config
-from rndf_protocol.messages import SolveRequest, TasksRequest, TeachRequest
-from rndf_protocol.transport import run_service, unimplemented
+from rndf_protocol.messages import PlacePose, SolveRequest, TasksRequest, TeachRequest
+from rndf_protocol.transport import ServiceRuntime
 from rndf_solver import __version__
+from rndf_solver.backend import ZenohDescriptor
 from rndf_solver.config import SolverConfig
+from rndf_solver.core import SolverCore
 
 
 def main(argv: list[str] | None = None) -> None:
     cfg = load_service_config(SolverConfig, "solver", Path(__file__).with_name("config.toml"), argv)
-    verbs = {
-        "solve": (SolveRequest, unimplemented("solver/solve", issue=5)),
-        "teach": (TeachRequest, unimplemented("solver/teach", issue=5)),
-        "tasks": (TasksRequest, unimplemented("solver/tasks", issue=5)),
-    }
-    run_service("solver", __version__, verbs, workers=cfg.workers)
+    runtime = ServiceRuntime("solver", __version__, workers=cfg.workers)
+    publisher = runtime.session.declare_publisher(keys.PLACE_POSE)
+
+    def publish(msg: PlacePose) -> None:
+        publisher.put(encode(msg))
+
+    core = SolverCore(ZenohDescriptor(runtime.session, cfg.descriptor_timeout_s), Path(cfg.task_dir), publish)
+    runtime.serve("solve", SolveRequest, core.solve)
+    runtime.serve("teach", TeachRequest, core.teach)
+    runtime.serve("tasks", TasksRequest, core.tasks)
+    runtime.run_forever()
 
 
 if __name__ == "__main__":

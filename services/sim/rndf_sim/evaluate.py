@@ -1,0 +1,63 @@
+"""`rndf eval`: success over simulated trials on unseen instances, judged as the paper does.
+
+Each trial: A and B (test instances) in random poses ("upright" on the table, or "arbitrary":
+uniform SO(3) in the air), clouds rendered by the 4 cameras and segmented, the solver asked for
+T_B (over Zenoh like any client), B reset to T_B @ its start pose, then the success check.
+Deterministic per seed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from tqdm import tqdm
+
+from rndf_protocol import RndfError
+from rndf_protocol.messages import SolveReply, SolveRequest
+from rndf_sim.objects import SPLITS, make_object
+from rndf_sim.relations import judge, relation
+from rndf_sim.world import World
+
+SolveFn = Callable[[SolveRequest], SolveReply]
+
+
+def run_trials(task: str, setting: str, trials: int, seed: int, solve: SolveFn, cameras: int = 4) -> dict:
+    if setting not in ("upright", "arbitrary"):
+        raise ValueError(f"setting: must be upright or arbitrary, got {setting!r}")
+    rel = relation(task)
+    world = World()
+    outcomes = []
+    try:
+        for k in tqdm(range(trials), desc=f"eval {task} {setting}"):
+            rng = np.random.default_rng([seed, k])
+            A = make_object(rel.category_A, int(rng.choice(SPLITS["test"])))
+            B = make_object(rel.category_B, int(rng.choice(SPLITS["test"])))
+            for role in list(world.objects):
+                world.remove(role)
+            if setting == "upright":
+                T_A = world.place_upright("A", A, rng, xy=np.array([0.55, 0.18]) + rng.uniform(-0.03, 0.03, 2))
+                world.remove("A")
+                world.add_object("A", A, T_A, fixed=True)
+                T_start = world.place_upright("B", B, rng, xy=np.array([0.55, -0.18]) + rng.uniform(-0.03, 0.03, 2))
+            else:
+                world.place_arbitrary("A", A, rng, centre=np.array([0.55, 0.18, 0.85]))
+                T_start = world.place_arbitrary("B", B, rng, centre=np.array([0.55, -0.18, 0.85]))
+            frames = world.capture(cameras)
+            clouds = {role: world.object_cloud(role, frames) for role in ("A", "B")}
+            outcome = {"trial": k, "A": A.name, "B": B.name}
+            try:
+                reply = solve(SolveRequest(task, clouds))
+            except RndfError as exc:
+                outcomes.append({**outcome, "success": False, "reason": f"solve failed: {exc}"})
+                continue
+            world.remove("B")
+            world.add_object("B", B, reply.T_B.matrix @ T_start)
+            ok, reason, checks = judge(world, task)
+            outcomes.append(
+                {**outcome, "success": ok, "reason": reason, "checks": checks, "scores": reply.scores, "timings": reply.timings}
+            )
+    finally:
+        world.close()
+    rate = float(np.mean([o["success"] for o in outcomes])) if outcomes else 0.0
+    return {"task": task, "setting": setting, "trials": trials, "seed": seed, "success_rate": rate, "outcomes": outcomes}

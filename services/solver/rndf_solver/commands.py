@@ -1,0 +1,48 @@
+"""`rndf teach` (compile demos into a task) and `rndf tasks` (list installed tasks)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def _local_core(task_dir: str):
+    from rndf_descriptor.core import DescriptorCore  # a development install has it
+    from rndf_solver.core import SolverCore
+
+    return SolverCore(DescriptorCore(device="cpu"), Path(task_dir))
+
+
+def _teach(args: argparse.Namespace) -> int:
+    from rndf_protocol.demos import load_demos
+    from rndf_protocol.messages import TeachRequest
+
+    name, categories, demos = load_demos(args.demos)
+    reply = _local_core(args.out).teach(TeachRequest(args.task or name, categories, demos))
+    print(json.dumps({"task": reply.task, "version": reply.version, "demos": len(demos), "out": args.out}))
+    return 0
+
+
+def _tasks(args: argparse.Namespace) -> int:
+    from rndf_protocol.messages import TasksRequest
+    from rndf_solver.core import SolverCore
+
+    reply = SolverCore(backend=None, task_dir=Path(args.task_dir)).tasks(TasksRequest())
+    rows = [{"name": t.name, "version": t.version, "categories": t.categories} for t in reply.tasks]
+    print(json.dumps(rows) if args.json else "\n".join(f"{r['name']:<22} {r['version']}  {r['categories']}" for r in rows))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from rndf_solver.core import SHIPPED_TASKS
+
+    te = sub.add_parser("teach", help="turn a directory of demonstrations into a task")
+    te.add_argument("--demos", required=True, help="a demo directory (task.json + demo_*.npz)")
+    te.add_argument("--task", default=None, help="task name (default: the one in task.json)")
+    te.add_argument("--out", default="~/.local/share/rndf/tasks", help=f"where to write it (shipped tasks: {SHIPPED_TASKS})")
+    te.set_defaults(func=_teach)
+    ta = sub.add_parser("tasks", help="list the installed tasks with their versions")
+    ta.add_argument("--task-dir", default="~/.local/share/rndf/tasks")
+    ta.add_argument("--json", action="store_true")
+    ta.set_defaults(func=_tasks)

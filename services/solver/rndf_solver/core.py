@@ -1,0 +1,60 @@
+"""The solver service's compute: solve / teach / tasks over protocol messages (no Zenoh)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from rndf_protocol.errors import InvalidArgument
+from rndf_protocol.messages import PlacePose, Pose, SolveReply, SolveRequest, TaskInfo, TasksReply, TasksRequest, TeachReply, TeachRequest
+from rndf_solver.backend import DescriptorBackend
+from rndf_solver.relational import TeachConfig, solve, teach
+from rndf_solver.taskfile import TaskRegistry, load_task, save_task
+
+SHIPPED_TASKS = Path(__file__).with_name("tasks")
+
+
+class SolverCore:
+    def __init__(self, backend: DescriptorBackend, task_dir: Path, publish: Callable[[PlacePose], None] | None = None) -> None:
+        self.backend = backend
+        self.task_dir = Path(task_dir).expanduser()
+        self.registry = TaskRegistry([self.task_dir, SHIPPED_TASKS])
+        self.publish = publish
+
+    def solve(self, req: SolveRequest) -> SolveReply:
+        task = self.registry.get(req.task)
+        if req.solutions < 1:
+            raise InvalidArgument(f"solutions: must be at least 1, got {req.solutions}")
+        reply = solve(task, req.clouds, self.backend, req.solutions)
+        if reply.model_version != task.model_version:
+            raise InvalidArgument(
+                f"task {req.task!r} was taught with {task.model_version}, the descriptor service runs {reply.model_version}: re-teach it"
+            )
+        reply.request_id = req.request_id
+        if req.grasp is not None:
+            reply.place_pose = Pose(reply.T_B.matrix @ req.grasp.matrix, req.frame)
+        if self.publish is not None:
+            self.publish(
+                PlacePose(
+                    req.task, reply.T_B, req.frame, req.request_id, time.time(), reply.task_version, reply.model_version, reply.place_pose
+                )
+            )
+        return reply
+
+    def teach(self, req: TeachRequest, cfg: TeachConfig = TeachConfig()) -> TeachReply:
+        if not req.task.replace("_", "").isalnum():
+            raise InvalidArgument(f"task: {req.task!r} must be letters, digits and underscores")
+        task = teach(req.task, req.categories, req.demos, self.backend, cfg)
+        save_task(task, self.task_dir)
+        return TeachReply(task.name, task.version)
+
+    def tasks(self, _: TasksRequest) -> TasksReply:
+        infos = []
+        for name, path in sorted(self.registry.paths().items()):
+            try:
+                task = load_task(path)
+                infos.append(TaskInfo(name, task.version, task.categories))
+            except InvalidArgument as exc:
+                infos.append(TaskInfo(name, f"unusable: {exc.message}", {}))
+        return TasksReply(infos)

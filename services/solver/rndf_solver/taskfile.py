@@ -1,0 +1,116 @@
+"""Compiled tasks: query points in the task frame and the target descriptors of A and B.
+
+One `.npz` per task with a JSON header (name, categories, versions, created) and a SHA-256 of
+the arrays; a file whose checksum does not match is reported and never used. Written to a
+temporary file and renamed, so a crash never leaves half a task.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import time
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rndf_protocol.errors import InvalidArgument, NotFound
+
+FORMAT = 1
+
+
+@dataclass
+class CompiledTask:
+    name: str
+    categories: dict[str, str]
+    query_points: np.ndarray  # (Q, 3) in the task frame (centred on the labelled point)
+    target_A: np.ndarray  # (Q, D)
+    target_B: np.ndarray  # (Q, D)
+    model_version: str
+    created: float = 0.0
+    demos: int = 0
+
+    @property
+    def version(self) -> str:
+        return f"{self.name}@{self.checksum[:12]}"
+
+    @property
+    def checksum(self) -> str:
+        h = hashlib.sha256()
+        for arr in (self.query_points, self.target_A, self.target_B):
+            h.update(np.ascontiguousarray(arr, np.float32).tobytes())
+        h.update(json.dumps([self.name, self.categories, self.model_version]).encode())
+        return h.hexdigest()
+
+
+def save_task(task: CompiledTask, directory: Path) -> Path:
+    directory.mkdir(parents=True, exist_ok=True)
+    header = {
+        "format": FORMAT,
+        "name": task.name,
+        "categories": task.categories,
+        "model_version": task.model_version,
+        "created": task.created or time.time(),
+        "demos": task.demos,
+        "sha256": task.checksum,
+    }
+    buf = io.BytesIO()
+    np.savez(
+        buf,
+        query_points=task.query_points.astype(np.float32),
+        target_A=task.target_A.astype(np.float32),
+        target_B=task.target_B.astype(np.float32),
+        header=np.array(json.dumps(header)),
+    )
+    path = directory / f"{task.name}.npz"
+    tmp = directory / f".{task.name}.tmp{os.getpid()}"
+    tmp.write_bytes(buf.getvalue())
+    os.replace(tmp, path)
+    return path
+
+
+def load_task(path: Path) -> CompiledTask:
+    try:
+        with np.load(path, allow_pickle=False) as d:
+            header = json.loads(str(d["header"]))
+            task = CompiledTask(
+                header["name"],
+                header["categories"],
+                d["query_points"],
+                d["target_A"],
+                d["target_B"],
+                header["model_version"],
+                header["created"],
+                header.get("demos", 0),
+            )
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+        raise InvalidArgument(f"task file {path} is corrupted or not a task ({type(exc).__name__}); re-teach it") from None
+    if header.get("format") != FORMAT:
+        raise InvalidArgument(f"task file {path}: format {header.get('format')} is not {FORMAT}; re-teach it")
+    if task.checksum != header["sha256"]:
+        raise InvalidArgument(f"task file {path}: checksum mismatch (corrupted on disk); re-teach it")
+    return task
+
+
+class TaskRegistry:
+    """Tasks found in an ordered list of directories (the user's first, then the shipped ones)."""
+
+    def __init__(self, directories: list[Path]) -> None:
+        self.directories = directories
+
+    def paths(self) -> dict[str, Path]:
+        found: dict[str, Path] = {}
+        for d in reversed(self.directories):
+            for p in sorted(Path(d).glob("*.npz")):
+                found[p.stem] = p
+        return found
+
+    def get(self, name: str) -> CompiledTask:
+        paths = self.paths()
+        if name not in paths:
+            raise NotFound(f"unknown task {name!r}; installed: {', '.join(sorted(paths)) or 'none'} (teach one with `rndf teach`)")
+        return load_task(paths[name])
