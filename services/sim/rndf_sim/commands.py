@@ -55,6 +55,52 @@ def _demos(args: argparse.Namespace) -> int:
     return 0
 
 
+def _eval(args: argparse.Namespace) -> int:
+    from rndf_sim.evaluate import run_trials
+
+    if args.in_process:  # development: solver + descriptor cores in this process, no stack
+        from rndf_descriptor.core import DescriptorCore
+        from rndf_solver.core import SolverCore
+
+        result = run_trials(
+            args.task,
+            args.setting,
+            args.trials,
+            args.seed,
+            SolverCore(DescriptorCore(), Path(args.task_dir).expanduser()).solve,
+            args.cameras,
+        )
+    else:
+        from rndf_protocol import keys
+        from rndf_protocol.messages import SolveReply
+        from rndf_protocol.transport import call, open_session
+
+        session = open_session()
+        try:
+            result = run_trials(
+                args.task,
+                args.setting,
+                args.trials,
+                args.seed,
+                lambda req: call(session, keys.verb("solver", "solve"), req, SolveReply, 120.0),
+                args.cameras,
+            )
+        finally:
+            session.close()
+    summary = {k: v for k, v in result.items() if k != "outcomes"}
+    print(json.dumps(result if args.json else summary))
+    if args.save:
+        from rndf_client.results import save_record
+
+        save_record(
+            args.save,
+            f"Success: {args.task} ({args.setting})",
+            summary,
+            "Unseen (test-split) instances; judged by contact after 2 s, upright within 15 deg (bowl, bottle), no deep contact, flip test for resting relations.",
+        )
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from rndf_sim.demo import demo
 
@@ -87,6 +133,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     dm.add_argument("--out", default="demos")
     dm.add_argument("--seed", type=int, default=0)
     dm.set_defaults(func=_demos)
+    ev = sub.add_parser("eval", help="success over simulated trials on unseen instances")
+    ev.add_argument("--task", required=True, choices=list(TASKS))
+    ev.add_argument("--setting", default="upright", choices=["upright", "arbitrary"])
+    ev.add_argument("--trials", type=int, default=10)
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--cameras", type=int, default=4)
+    ev.add_argument("--json", action="store_true", help="print every trial's outcome")
+    ev.add_argument("--save", default=None, help="save the summary for `rndf results`")
+    ev.add_argument("--in-process", action="store_true", help="run solver and descriptor here (development)")
+    ev.add_argument("--task-dir", default="~/.local/share/rndf/tasks", help="with --in-process: taught tasks")
+    ev.set_defaults(func=_eval)
     de = sub.add_parser("demo", help="one simulated pick-and-place episode through the services")
     de.add_argument("--task", default="mug_on_rack", choices=list(TASKS))
     de.add_argument("--seed", type=int, default=0)

@@ -1,0 +1,87 @@
+"""The solver core in-process, against the descriptor core with the shipped weights."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from rndf_descriptor.core import DescriptorCore
+from rndf_protocol import InvalidArgument, NotFound
+from rndf_protocol.demos import load_demos
+from rndf_protocol.messages import Pose, SolveRequest, TasksRequest, TeachRequest
+from rndf_solver.core import SolverCore
+from rndf_solver.relational import TeachConfig
+from rndf_solver.taskfile import load_task, save_task
+
+DEMOS = Path(__file__).resolve().parents[1] / "rndf_solver" / "demos"
+
+
+@pytest.fixture(scope="module")
+def descriptor():
+    return DescriptorCore(device="cpu")
+
+
+@pytest.fixture(scope="module")
+def taught(descriptor, tmp_path_factory):
+    task_dir = tmp_path_factory.mktemp("tasks")
+    core = SolverCore(descriptor, task_dir)
+    name, cats, demos = load_demos(DEMOS / "bowl_on_mug")
+    core.teach(TeachRequest("bowl_small", cats, demos[:3]), TeachConfig(query_points=128, rounds=1))
+    return core, demos
+
+
+def test_shipped_demos_load_for_every_task():
+    for task in ("mug_on_rack", "bowl_on_mug", "bottle_in_container"):
+        name, cats, demos = load_demos(DEMOS / task)
+        assert name == task and len(demos) == 10 and demos[0].keypoint is not None
+
+
+def test_teach_writes_a_versioned_task(taught):
+    core, _ = taught
+    infos = {t.name: t for t in core.tasks(TasksRequest()).tasks}
+    assert infos["bowl_small"].version.startswith("bowl_small@")
+    task = core.registry.get("bowl_small")
+    assert task.query_points.shape == (128, 3) and task.target_A.shape == (128, 640) and task.demos == 3
+
+
+def test_solve_on_a_taught_demo_reproduces_its_motion(taught):
+    """On the very clouds of the labelled demo, the solution must move B (close) to where the
+    demo put it: the mechanics of both stages, independent of category-level generalisation."""
+    core, demos = taught
+    demo = demos[0]
+    grasp = Pose(np.eye(4))
+    reply = core.solve(SolveRequest("bowl_small", {"A": demo.cloud_A, "B": demo.cloud_B}, grasp=grasp, request_id="r1"))
+    moved = demo.cloud_B @ reply.T_B.matrix[:3, :3].T + reply.T_B.matrix[:3, 3]
+    final = demo.cloud_B @ demo.T_B.matrix[:3, :3].T + demo.T_B.matrix[:3, 3]
+    gap = np.median(cKDTree(final).query(moved)[0])
+    assert gap < 0.02, f"B lands {gap * 1000:.0f} mm from the demo's final pose"
+    assert reply.request_id == "r1" and len(reply.solutions) == 3
+    assert reply.solutions[0].score <= reply.solutions[-1].score
+    np.testing.assert_allclose(reply.place_pose.matrix, reply.T_B.matrix)
+    assert set(reply.timings) == {"stage_A_s", "stage_B_s"}
+
+
+def test_unknown_task_and_bad_clouds(taught):
+    core, demos = taught
+    with pytest.raises(NotFound, match="unknown task 'teapot_on_mug'"):
+        core.solve(SolveRequest("teapot_on_mug", {"A": demos[0].cloud_A, "B": demos[0].cloud_B}))
+    with pytest.raises(InvalidArgument, match="missing"):
+        core.solve(SolveRequest("bowl_small", {"A": demos[0].cloud_A}))
+    with pytest.raises(InvalidArgument, match="at least 32"):
+        core.solve(SolveRequest("bowl_small", {"A": demos[0].cloud_A[:5], "B": demos[0].cloud_B}))
+
+
+def test_corrupted_task_file_is_detected_and_never_used(taught, tmp_path):
+    core, _ = taught
+    task = core.registry.get("bowl_small")
+    path = save_task(task, tmp_path)
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(InvalidArgument, match="corrupted|checksum"):
+        load_task(path)
+    listed = {t.name: t.version for t in SolverCore(None, tmp_path).tasks(TasksRequest()).tasks}
+    assert listed["bowl_small"].startswith("unusable")
