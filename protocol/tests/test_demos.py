@@ -29,7 +29,7 @@ def test_round_trip(tmp_path):
 
 
 def test_flaws_are_named(tmp_path):
-    with pytest.raises(InvalidArgument, match="no task.json"):
+    with pytest.raises(InvalidArgument, match=r"no task\.json"):
         load_demos(tmp_path)
     save_demos(tmp_path, "t", {"A": "rack", "B": "mug"}, [_demo(False)])
     with pytest.raises(InvalidArgument, match="keypoint"):

@@ -28,14 +28,14 @@ def descriptor():
 def taught(descriptor, tmp_path_factory):
     task_dir = tmp_path_factory.mktemp("tasks")
     core = SolverCore(descriptor, task_dir)
-    name, cats, demos = load_demos(DEMOS / "bowl_on_mug")
+    _, cats, demos = load_demos(DEMOS / "bowl_on_mug")
     core.teach(TeachRequest("bowl_small", cats, demos[:3]), TeachConfig(query_points=128, rounds=1))
     return core, demos
 
 
 def test_shipped_demos_load_for_every_task():
     for task in ("mug_on_rack", "bowl_on_mug", "bottle_in_container"):
-        name, cats, demos = load_demos(DEMOS / task)
+        name, _, demos = load_demos(DEMOS / task)
         assert name == task and len(demos) == 10 and demos[0].keypoint is not None
 
 
@@ -81,7 +81,7 @@ def test_corrupted_task_file_is_detected_and_never_used(taught, tmp_path):
     data = bytearray(path.read_bytes())
     data[len(data) // 2] ^= 0xFF
     path.write_bytes(bytes(data))
-    with pytest.raises(InvalidArgument, match="corrupted|checksum"):
+    with pytest.raises(InvalidArgument, match=r"corrupted|checksum"):
         load_task(path)
     listed = {t.name: t.version for t in SolverCore(None, tmp_path).tasks(TasksRequest()).tasks}
     assert listed["bowl_small"].startswith("unusable")
