@@ -45,6 +45,7 @@ class Episode:
     seed: int
     stages: list[dict] = field(default_factory=list)
     success: bool = False
+    T_B: list | None = None
 
     def run(self, name: str, fn: Callable[[], object]) -> object:
         start = time.perf_counter()
@@ -57,7 +58,7 @@ class Episode:
         return result
 
     def to_json(self) -> dict:
-        return {"task": self.task, "seed": self.seed, "success": self.success, "stages": self.stages}
+        return {"task": self.task, "seed": self.seed, "success": self.success, "T_B": self.T_B, "stages": self.stages}
 
 
 def scene(task: str, seed: int) -> ResetRequest:
@@ -87,13 +88,12 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0) -> Episode
                 session, keys.verb("perception", "segment"), SegmentRequest(frames.frames, {"A": cat_a, "B": cat_b}), SegmentReply, timeout
             ),
         )
-        grasps = ep.run(
+        # the relation first (it needs only the clouds), then how to carry it out
+        solved = ep.run("solve", lambda: call(session, keys.verb("solver", "solve"), SolveRequest(task, seg.clouds), SolveReply, timeout))
+        ep.T_B = solved.T_B.matrix.tolist()
+        ep.run(
             "grasp",
             lambda: call(session, keys.verb("grasp", "propose"), GraspRequest(seg.clouds["B"], seg.clouds["A"]), GraspReply, timeout),
-        )
-        grasp = grasps.grasps[0].pose if grasps.grasps else None
-        ep.run(
-            "solve", lambda: call(session, keys.verb("solver", "solve"), SolveRequest(task, seg.clouds, grasp=grasp), SolveReply, timeout)
         )
         verdict = ep.run("judge", lambda: call(session, keys.verb("sim", "judge"), JudgeRequest(task), JudgeReply, timeout))
         ep.success = verdict.success

@@ -18,15 +18,28 @@ def main(argv: list[str] | None = None) -> None:
     cfg = load_service_config(SolverConfig, "solver", Path(__file__).with_name("config.toml"), argv)
     runtime = ServiceRuntime("solver", __version__, workers=cfg.workers)
     publisher = runtime.session.declare_publisher(keys.PLACE_POSE)
+    last: list[bytes] = []
 
     def publish(msg: PlacePose) -> None:
-        publisher.put(encode(msg))
+        data = encode(msg)
+        last[:] = [data]
+        publisher.put(data)
+
+    def latest(query) -> None:  # late joiners ask for the last pose
+        if last:
+            query.reply(keys.PLACE_POSE, last[0])
+        query.drop()
+
+    latest_queryable = runtime.session.declare_queryable(keys.PLACE_POSE, latest)
 
     core = SolverCore(ZenohDescriptor(runtime.session, cfg.descriptor_timeout_s), Path(cfg.task_dir), publish)
     runtime.serve("solve", SolveRequest, core.solve)
     runtime.serve("teach", TeachRequest, core.teach)
     runtime.serve("tasks", TasksRequest, core.tasks)
-    runtime.run_forever()
+    try:
+        runtime.run_forever()
+    finally:
+        latest_queryable.undeclare()
 
 
 if __name__ == "__main__":
