@@ -208,6 +208,7 @@ class ServiceRuntime:
         self.server = Server(self.session, workers)
         self._details = details or dict
         self._stopped = threading.Event()
+        self._raw: list[Any] = []
         self.server.serve(keys.health(service), HealthRequest, self._health, complete=False)
         self.token = self.session.liveliness().declare_token(keys.alive(service, self.instance))
 
@@ -216,6 +217,10 @@ class ServiceRuntime:
 
     def serve(self, verb: str, request_type: type, handler: Callable[[Any], Any]) -> None:
         self.server.serve(keys.verb(self.service, verb), request_type, handler)
+
+    def declare_queryable(self, key: str, callback: Callable[[zenoh.Query], None]) -> None:
+        """A raw queryable (answered on Zenoh's thread: keep `callback` trivial), undeclared on close."""
+        self._raw.append(self.session.declare_queryable(key, callback))
 
     def stop(self, *_: Any) -> None:
         self._stopped.set()
@@ -231,6 +236,8 @@ class ServiceRuntime:
 
     def close(self) -> None:
         self.token.undeclare()
+        for q in self._raw:
+            q.undeclare()
         self.server.close()
         self.session.close()
 

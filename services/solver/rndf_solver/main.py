@@ -30,16 +30,13 @@ def main(argv: list[str] | None = None) -> None:
             query.reply(keys.PLACE_POSE, last[0])
         query.drop()
 
-    latest_queryable = runtime.session.declare_queryable(keys.PLACE_POSE, latest)
+    runtime.declare_queryable(keys.PLACE_POSE, latest)
 
     core = SolverCore(ZenohDescriptor(runtime.session, cfg.descriptor_timeout_s), Path(cfg.task_dir), publish)
     runtime.serve("solve", SolveRequest, core.solve)
     runtime.serve("teach", TeachRequest, core.teach)
     runtime.serve("tasks", TasksRequest, core.tasks)
-    try:
-        runtime.run_forever()
-    finally:
-        latest_queryable.undeclare()
+    runtime.run_forever()
 
 
 if __name__ == "__main__":
