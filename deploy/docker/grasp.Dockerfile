@@ -1,5 +1,6 @@
 # rndf-grasp: the wire contract plus this service's own dependencies, nothing else.
 FROM python:3.11-slim
+RUN apt-get update && apt-get install -y --no-install-recommends libusb-1.0-0 libgomp1 libgl1 && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /app
 COPY protocol /app/protocol

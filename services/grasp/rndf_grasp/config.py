@@ -9,4 +9,21 @@ from rndf_protocol.config import ServiceConfig
 
 @dataclass(frozen=True)
 class GraspConfig(ServiceConfig):
-    """The shared fields only, until this service's compute lands."""
+    max_width: float = 0.075  # Panda fingers open to 8 cm; keep a margin
+    min_width: float = 0.005
+    finger_depth: float = 0.03  # how deep the fingers reach past the contacts, along the approach
+    antipodal_deg: float = 15.0  # friction cone half-angle both contact normals must fall in
+    samples: int = 400  # first contacts tried per request
+    table_height: float = 0.625
+    reach_m: float = 0.82  # TCP distance from the robot base the arm can reach
+    base: tuple[float, ...] = (0.0, 0.0, 0.625)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not 0 < self.min_width < self.max_width:
+            raise ValueError("GraspConfig.min_width: must be positive and below max_width")
+        if not 0 < self.antipodal_deg < 90:
+            raise ValueError(f"GraspConfig.antipodal_deg: must be in (0, 90), got {self.antipodal_deg}")
+        if len(self.base) != 3:
+            raise ValueError("GraspConfig.base: three numbers (the robot base position)")

@@ -1,0 +1,121 @@
+"""Antipodal grasp proposals on a point cloud (open3d normals, numpy geometry; no Zenoh).
+
+A grasp pose is the Panda's tool-centre frame between the fingertips: z is the approach
+direction, y the closing direction, the origin midway between the contacts. Candidates are point
+pairs whose joining line lies inside both contacts' friction cones; each is given the approach
+closest to straight down that is perpendicular to the closing line, then rejected if the
+fingers or the palm would hit the object's other points, the obstacles (A) or the table, or if
+the arm cannot reach it. Survivors are ranked by antipodality, nearness to the centroid (less
+torque when lifting) and how vertical the approach is.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+
+from rndf_grasp.config import GraspConfig
+from rndf_protocol.errors import InvalidArgument, NotFound
+from rndf_protocol.messages import Grasp, GraspReply, GraspRequest, Pose
+
+FINGER_HALF = np.array([0.011, 0.0045, 0.02])  # a finger pad's half extents in the TCP frame (x, y, z)
+PALM_HALF = np.array([0.03, 0.11, 0.015])
+
+
+def _normals(points: np.ndarray) -> np.ndarray:
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.012, max_nn=30))
+    return np.asarray(pcd.normals)
+
+
+def _in_box(points: np.ndarray, T: np.ndarray, centre: np.ndarray, half: np.ndarray) -> bool:
+    local = (points - T[:3, 3]) @ T[:3, :3] - centre
+    return bool(np.any(np.all(np.abs(local) < half, axis=1)))
+
+
+class GraspCore:
+    def __init__(self, cfg: GraspConfig = GraspConfig()) -> None:
+        self.cfg = cfg
+
+    def _frame(self, p1: np.ndarray, p2: np.ndarray) -> np.ndarray | None:
+        close = p2 - p1
+        close /= np.linalg.norm(close)
+        down = np.array([0.0, 0.0, -1.0])
+        approach = down - (down @ close) * close
+        if np.linalg.norm(approach) < 0.3:  # closing nearly vertical: approach from the side
+            approach = np.cross(close, [0.0, 0.0, 1.0])
+        approach /= np.linalg.norm(approach)
+        T = np.eye(4)
+        T[:3, :3] = np.column_stack([np.cross(close, approach), close, approach])
+        T[:3, 3] = (p1 + p2) / 2
+        return T
+
+    def _collides(self, T: np.ndarray, width: float, obj: np.ndarray, obstacles: np.ndarray) -> bool:
+        half = width / 2 + FINGER_HALF[1]
+        fingers = [np.array([0.0, s * half, -FINGER_HALF[2] + self.cfg.finger_depth * 0.5]) for s in (-1, 1)]
+        palm = np.array([0.0, 0.0, -self.cfg.finger_depth - PALM_HALF[2]])
+        everything = np.concatenate([obj, obstacles]) if len(obstacles) else obj
+        if any(_in_box(everything, T, c, FINGER_HALF) for c in fingers):
+            return True
+        if _in_box(everything, T, palm, PALM_HALF):
+            return True
+        tip_low = (T[:3, :3] @ np.array([0, 0, self.cfg.finger_depth * 0.5]) + T[:3, 3])[2]
+        return tip_low < self.cfg.table_height + 0.005
+
+    def _antipodal_pairs(self, pts: np.ndarray, normals: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """For sampled contacts p1, the partner p2 on the line along p1's normal (within 3 mm of
+        it, at a graspable width) whose normal is best aligned; pairs in both friction cones.
+        Normals of a partial, possibly hollow cloud cannot be oriented reliably: |n . u| is used."""
+        cos = np.cos(np.deg2rad(self.cfg.antipodal_deg))
+        firsts, seconds = [], []
+        for a in rng.choice(len(pts), min(self.cfg.samples, len(pts)), replace=False):
+            rel = pts - pts[a]
+            t = rel @ normals[a]
+            off = np.linalg.norm(rel - t[:, None] * normals[a], axis=1)
+            near = (off < 0.003) & (np.abs(t) > self.cfg.min_width) & (np.abs(t) < self.cfg.max_width)
+            if not near.any():
+                continue
+            cand = np.flatnonzero(near)
+            u = rel[cand] / np.linalg.norm(rel[cand], axis=1)[:, None]
+            align = np.abs((normals[cand] * u).sum(1))
+            best = int(np.argmax(align))
+            if align[best] > cos and abs(normals[a] @ u[best]) > cos:
+                firsts.append(a)
+                seconds.append(cand[best])
+        return np.asarray(firsts, int), np.asarray(seconds, int)
+
+    def propose(self, req: GraspRequest) -> GraspReply:
+        cloud = np.asarray(req.cloud, np.float64)
+        if len(cloud) < 30:
+            raise InvalidArgument(f"cloud: {len(cloud)} points, at least 30 are needed to find grasps")
+        if req.count < 1:
+            raise InvalidArgument(f"count: must be at least 1, got {req.count}")
+        obstacles = np.zeros((0, 3)) if req.obstacles is None else np.asarray(req.obstacles, np.float64)
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud)).voxel_down_sample(0.004)
+        pts = np.asarray(pcd.points)
+        normals = _normals(pts)
+        rng = np.random.default_rng(self.cfg.seed)
+        i, j = self._antipodal_pairs(pts, normals, rng)
+        d = pts[j] - pts[i]
+        width = np.linalg.norm(d, axis=1)
+        u = d / width[:, None]
+        a1, a2 = np.abs((normals[i] * u).sum(1)), np.abs((normals[j] * u).sum(1))
+        ok = np.ones(len(i), bool)
+        centre = pts.mean(0)
+        base = np.asarray(self.cfg.base)
+        grasps: list[tuple[float, Grasp]] = []
+        for k in np.flatnonzero(ok):
+            T = self._frame(pts[i[k]], pts[j[k]])
+            if np.linalg.norm(T[:3, 3] - base) > self.cfg.reach_m:
+                continue
+            w = float(width[k]) + 0.01
+            if self._collides(T, w, np.delete(pts, [i[k], j[k]], axis=0), obstacles):
+                continue
+            score = 0.5 * (a1[k] + a2[k]) - 5.0 * np.linalg.norm(T[:3, 3] - centre) + 0.3 * -T[2, 2]
+            grasps.append((float(score), Grasp(Pose(T), min(w, self.cfg.max_width + 0.005), float(score))))
+            if len(grasps) >= 20 * req.count:
+                break
+        if not grasps:
+            raise NotFound("no collision-free, reachable antipodal grasp found on this object")
+        grasps.sort(key=lambda g: -g[0])
+        return GraspReply([g for _, g in grasps[: req.count]])
