@@ -13,7 +13,7 @@ import pytest
 
 from rndf_client.commands import service_status
 from rndf_protocol import InvalidArgument, Unimplemented, keys
-from rndf_protocol.messages import EncodeReply, EncodeRequest, PlanReply, PlanRequest, Pose
+from rndf_protocol.messages import EncodeReply, EncodeRequest, ExecuteReply, ExecuteRequest, Trajectory
 from rndf_protocol.transport import SessionConfig, call, open_session
 
 
@@ -32,7 +32,13 @@ def test_every_service_is_live_and_healthy(session):
 
 def test_verbs_not_landed_answer_a_clear_error(session):
     with pytest.raises(Unimplemented, match="issue #7"):
-        call(session, keys.verb("planner", "plan"), PlanRequest(np.zeros(7), [Pose.identity()]), PlanReply, timeout=10)
+        call(
+            session,
+            keys.verb("planner", "execute"),
+            ExecuteRequest(Trajectory(np.zeros(1), np.zeros((1, 7)), np.zeros(1))),
+            ExecuteReply,
+            timeout=10,
+        )
 
 
 def test_bad_input_is_invalid_argument_over_the_wire(session):

@@ -247,8 +247,11 @@ class GraspReply:
 @dataclass
 class PlanRequest:
     start: np.ndarray = field(metadata=array(7))  # joint positions, rad
-    waypoints: list[Pose]  # gripper poses to pass through, in order
+    waypoints: list[Pose]  # tool-centre poses to pass through, in order
     obstacles: np.ndarray | None = field(default=None, metadata=array(None, 3))
+    linear: list[bool] = field(default_factory=list)  # per waypoint: reach it along a straight tool line
+    gripper: list[float] = field(default_factory=list)  # per waypoint: opening width once there (m)
+    carried: np.ndarray | None = field(default=None, metadata=array(None, 3))  # held object's points, tool frame
 
 
 @dataclass

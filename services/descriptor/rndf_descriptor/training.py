@@ -62,7 +62,7 @@ class CloudSet:
             shards = sorted(folder.glob("shard_*.npz"))
             if not shards:
                 raise FileNotFoundError(f"no shards in {folder}: run `rndf dataset --category {category} --split {split}` first")
-            cache = folder / f"normalized_{n_points}_{len(shards)}.npy"
+            cache = folder / f"normalized_fps{n_points}_{len(shards)}.npy"  # named by method: a change recomputes it
             clouds = np.load(cache) if cache.exists() else None
             raw_clouds = []
             for shard in shards:

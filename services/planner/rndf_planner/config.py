@@ -9,4 +9,16 @@ from rndf_protocol.config import ServiceConfig
 
 @dataclass(frozen=True)
 class PlannerConfig(ServiceConfig):
-    """The shared fields only, until this service's compute lands."""
+    base: tuple[float, ...] = (0.0, 0.0, 0.625)  # robot base position in the world (on the table)
+    table_height: float = 0.625
+    speed: float = 0.4  # fraction of the Panda's velocity and acceleration limits
+    plan_timeout_s: float = 3.0
+    linear_step_m: float = 0.01  # IK spacing along straight tool lines
+    open_width: float = 0.08
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if len(self.base) != 3:
+            raise ValueError("PlannerConfig.base: three numbers (the robot base position)")
+        if not 0 < self.speed <= 1:
+            raise ValueError(f"PlannerConfig.speed: must be in (0, 1], got {self.speed}")

@@ -1,0 +1,102 @@
+"""The planner's compute: tool-pose waypoints -> one timed, collision-free joint trajectory.
+
+For each waypoint: IK (seeded from the previous configuration), then either a free-space path
+(straight joint segment or OMPL) or, when `linear` is set, a straight line of the tool (IK every
+centimetre, as the paper's final approach for hanging). The whole path is timed with toppra.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from rndf_planner.config import PlannerConfig
+from rndf_planner.kinematics import Panda
+from rndf_planner.planning import Scene, plan_path, time_path
+from rndf_protocol.errors import InvalidArgument, NotFound
+from rndf_protocol.messages import PlanReply, PlanRequest, Trajectory
+
+
+def _interpolate_pose(a: np.ndarray, b: np.ndarray, s: float) -> np.ndarray:
+    from scipy.spatial.transform import Rotation, Slerp
+
+    slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([a[:3, :3], b[:3, :3]])))
+    T = np.eye(4)
+    T[:3, :3] = slerp([s]).as_matrix()[0]
+    T[:3, 3] = a[:3, 3] + s * (b[:3, 3] - a[:3, 3])
+    return T
+
+
+class PlannerCore:
+    def __init__(self, cfg: PlannerConfig = PlannerConfig()) -> None:
+        self.cfg = cfg
+        T = np.eye(4)
+        T[:3, 3] = cfg.base
+        self.robot = Panda(T)
+
+    def _linear(self, scene: Scene, q: np.ndarray, goal: np.ndarray, index: int) -> list[np.ndarray]:
+        start = self.robot.fk(q)
+        n = max(2, int(np.ceil(np.linalg.norm(goal[:3, 3] - start[:3, 3]) / self.cfg.linear_step_m)) + 1)
+        path = []
+        for s in np.linspace(0, 1, n)[1:]:
+            q = self.robot.ik(_interpolate_pose(start, goal, s), [q], random_seeds=0)
+            if q is None or not scene.valid(q):
+                raise NotFound(f"waypoints[{index}]: the straight tool line to it leaves the arm's reach or collides")
+            path.append(q)
+        return path
+
+    def plan(self, req: PlanRequest) -> PlanReply:
+        start_t = time.perf_counter()
+        if not req.waypoints:
+            raise InvalidArgument("waypoints: at least one tool pose is needed")
+        for name, flags in (("linear", req.linear), ("gripper", req.gripper)):
+            if flags and len(flags) != len(req.waypoints):
+                raise InvalidArgument(f"{name}: {len(flags)} entries for {len(req.waypoints)} waypoints")
+        q = np.asarray(req.start, float)
+        if np.any(q < self.robot.lower - 1e-6) or np.any(q > self.robot.upper + 1e-6):
+            raise InvalidArgument("start: outside the Panda's joint limits")
+        obstacles = np.zeros((0, 3)) if req.obstacles is None else np.asarray(req.obstacles, float)
+        scene = Scene(self.robot, obstacles, self.cfg.table_height, req.carried)
+        rng = np.random.default_rng(0)
+        path, widths = [q], [self.cfg.open_width]
+        width = self.cfg.open_width
+        for k, pose in enumerate(req.waypoints):
+            if req.linear and req.linear[k]:
+                segment = self._linear(scene, q, pose.matrix, k)
+            else:
+                goal = self.robot.ik(pose.matrix, [q], rng=rng)
+                if goal is None:
+                    raise NotFound(f"waypoints[{k}]: no inverse-kinematics solution within the joint limits")
+                found = plan_path(scene, q, goal, self.cfg.plan_timeout_s)
+                if found is None:
+                    raise NotFound(f"waypoints[{k}]: no collision-free path found in {self.cfg.plan_timeout_s:.0f} s")
+                segment = found[1:]
+            path += segment
+            widths += [width] * len(segment)
+            if req.gripper:
+                width = float(req.gripper[k])
+                path.append(path[-1])  # hold still while the gripper moves
+                widths.append(width)
+            q = path[-1]
+        times, positions, gripper = self._timed(path, widths)
+        return PlanReply(Trajectory(times, positions, gripper), {"plan_s": time.perf_counter() - start_t, "duration_s": float(times[-1])})
+
+    def _timed(self, path: list[np.ndarray], widths: list[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Time each run of equal gripper width separately; a gripper change is a 0.5 s pause."""
+        times, positions, gripper = [np.zeros(1)], [path[0][None]], [np.array([widths[0]])]
+        t0, start = 0.0, 0
+        for k in range(1, len(path) + 1):
+            if k == len(path) or widths[k] != widths[start]:
+                ts, qs = time_path(self.robot, path[start:k] if k - start > 1 else path[start : start + 1], self.cfg.speed)
+                times.append(t0 + ts[1:] if len(ts) > 1 else np.zeros(0))
+                positions.append(qs[1:])
+                gripper.append(np.full(max(len(ts) - 1, 0), widths[start]))
+                t0 += float(ts[-1])
+                if k < len(path):
+                    times.append(np.array([t0 + 0.5]))
+                    positions.append(path[k][None])
+                    gripper.append(np.array([widths[k]]))
+                    t0 += 0.5
+                start = k
+        return np.concatenate(times), np.concatenate(positions), np.concatenate(gripper)

@@ -1,0 +1,91 @@
+"""The Panda's kinematics with pinocchio: forward kinematics of the tool-centre frame, damped
+least-squares IK from several seeds within joint limits, and a sphere model for collision
+checks against point clouds.
+
+The model is the URDF shipped beside this file (pybullet_data's Panda, Apache-2.0), fingers
+locked open. `T_world_base` places the robot in the world (on the table).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+URDF = Path(__file__).with_name("robot") / "panda.urdf"
+TCP_FRAME = "panda_grasptarget"  # z: approach, y: finger closing axis, between the fingertips
+HOME = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+# (frame, offset in that frame, radius): spheres that cover the links a point cloud can touch
+SPHERES = [
+    ("panda_link2", (0.0, 0.0, 0.0), 0.08),
+    ("panda_link3", (0.0, 0.0, -0.08), 0.07),
+    ("panda_link4", (0.0, 0.0, 0.0), 0.07),
+    ("panda_link5", (0.0, 0.05, -0.15), 0.06),
+    ("panda_link5", (0.0, 0.0, -0.05), 0.06),
+    ("panda_link6", (0.0, 0.0, 0.0), 0.06),
+    ("panda_link7", (0.0, 0.0, 0.05), 0.05),
+    ("panda_hand", (0.0, 0.05, 0.03), 0.035),
+    ("panda_hand", (0.0, -0.05, 0.03), 0.035),
+    ("panda_hand", (0.0, 0.0, 0.03), 0.035),
+]
+
+
+class Panda:
+    def __init__(self, T_world_base: np.ndarray | None = None) -> None:
+        full = pin.buildModelFromUrdf(str(URDF))
+        fingers = [full.getJointId(n) for n in ("panda_finger_joint1", "panda_finger_joint2")]
+        q_lock = pin.neutral(full)
+        q_lock[-2:] = 0.04
+        self.model = pin.buildReducedModel(full, fingers, q_lock)
+        self.data = self.model.createData()
+        self.tcp = self.model.getFrameId(TCP_FRAME)
+        self.lower = self.model.lowerPositionLimit.copy()
+        self.upper = self.model.upperPositionLimit.copy()
+        self.velocity_limit = self.model.velocityLimit.copy()
+        self.T_world_base = np.eye(4) if T_world_base is None else np.asarray(T_world_base, float)
+        self._sphere_frames = [(self.model.getFrameId(f), np.asarray(o), r) for f, o, r in SPHERES]
+
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        """World pose of the tool-centre frame."""
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
+        return self.T_world_base @ self.data.oMf[self.tcp].homogeneous
+
+    def spheres(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(K, 3) world centres and (K,) radii of the collision spheres at q."""
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
+        centres = [self.data.oMf[f].act(o) for f, o, _ in self._sphere_frames]
+        world = np.asarray(centres) @ self.T_world_base[:3, :3].T + self.T_world_base[:3, 3]
+        return world, np.array([r for _, _, r in self._sphere_frames])
+
+    def ik(
+        self,
+        T_world_tcp: np.ndarray,
+        seeds: list[np.ndarray],
+        iters: int = 150,
+        tol: float = 1e-4,
+        rng: np.random.Generator | None = None,
+        random_seeds: int = 6,
+    ) -> np.ndarray | None:
+        """A joint configuration within limits reaching the pose (position and orientation), the
+        one nearest the first seed among those found, or None."""
+        target = pin.SE3(np.linalg.inv(self.T_world_base) @ np.asarray(T_world_tcp, float))
+        rng = rng or np.random.default_rng(0)
+        starts = [np.asarray(s, float) for s in seeds] + [rng.uniform(self.lower, self.upper) for _ in range(random_seeds)]
+        found = []
+        for q in starts:
+            q = np.clip(q.copy(), self.lower, self.upper)
+            for _ in range(iters):
+                pin.framesForwardKinematics(self.model, self.data, q)
+                err = pin.log6(self.data.oMf[self.tcp].actInv(target)).vector
+                if np.linalg.norm(err) < tol:
+                    found.append(q)
+                    break
+                J = pin.computeFrameJacobian(self.model, self.data, q, self.tcp, pin.ReferenceFrame.LOCAL)
+                dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), err)
+                q = np.clip(q + dq, self.lower, self.upper)
+            if found and len(found) >= 2:
+                break
+        if not found:
+            return None
+        return min(found, key=lambda s: np.linalg.norm(s - starts[0]))

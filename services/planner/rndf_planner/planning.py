@@ -1,0 +1,112 @@
+"""Collision-free joint-space paths (OMPL RRT-Connect) and their timing (toppra).
+
+Validity of a configuration: every collision sphere of the arm (and of the carried object's
+points, attached to the tool frame) keeps clear of the obstacle cloud and above the table.
+A straight joint-space segment is tried first; OMPL is asked only when it collides.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import toppra as ta
+import toppra.algorithm as ta_algo
+import toppra.constraint as ta_constraint
+from scipy.spatial import cKDTree
+
+from rndf_planner.kinematics import Panda
+
+# Franka's published acceleration limits (rad/s^2); both limits are scaled for a gentle motion
+ACCELERATION_LIMIT = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
+
+
+class Scene:
+    def __init__(
+        self, robot: Panda, obstacles: np.ndarray, table_height: float, carried: np.ndarray | None = None, margin: float = 0.01
+    ) -> None:
+        self.robot = robot
+        self.tree = cKDTree(obstacles) if len(obstacles) else None
+        self.table_height = table_height
+        self.carried = carried  # (M, 3) points in the tool frame
+        self.margin = margin
+
+    def valid(self, q: np.ndarray) -> bool:
+        centres, radii = self.robot.spheres(q)
+        if np.any(centres[2:, 2] - radii[2:] < self.table_height):  # the lowest links sit near the base
+            return False
+        if self.tree is not None and np.any(self.tree.query(centres)[0] < radii + self.margin):
+            return False
+        if self.carried is not None:
+            T = self.robot.fk(q)
+            pts = self.carried @ T[:3, :3].T + T[:3, 3]
+            if np.any(pts[:, 2] < self.table_height + 0.003):
+                return False
+            if self.tree is not None and np.any(self.tree.query(pts)[0] < 0.005):
+                return False
+        return True
+
+    def segment_valid(self, a: np.ndarray, b: np.ndarray, step: float = 0.05) -> bool:
+        n = max(2, int(np.ceil(np.abs(b - a).max() / step)) + 1)
+        return all(self.valid(a + (b - a) * s) for s in np.linspace(0, 1, n))
+
+
+def plan_path(scene: Scene, start: np.ndarray, goal: np.ndarray, timeout_s: float = 2.0) -> list[np.ndarray] | None:
+    """Waypoints from start to goal (inclusive), or None when no path was found in time."""
+    if not scene.valid(start) or not scene.valid(goal):
+        return None
+    if scene.segment_valid(start, goal):
+        return [start, goal]
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)
+    space = ob.RealVectorStateSpace(7)
+    bounds = ob.RealVectorBounds(7)
+    for i, (lo, hi) in enumerate(zip(scene.robot.lower, scene.robot.upper, strict=True)):
+        bounds.setLow(i, float(lo))
+        bounds.setHigh(i, float(hi))
+    space.setBounds(bounds)
+    setup = og.SimpleSetup(space)
+    sp = setup.getStateSpace()  # states must come from the setup's own space (OMPL 2 bindings)
+    setup.setStateValidityChecker(lambda s: bool(scene.valid(np.array([s[i] for i in range(7)]))))
+    setup.getSpaceInformation().setStateValidityCheckingResolution(0.01)
+    a, b = sp.allocState(), sp.allocState()
+    for i in range(7):
+        a[i], b[i] = float(start[i]), float(goal[i])
+    setup.setStartAndGoalStates(a, b)
+    setup.setPlanner(og.RRTConnect(setup.getSpaceInformation()))
+    if not setup.solve(timeout_s) or not setup.haveExactSolutionPath():
+        return None
+    setup.simplifySolution()
+    path = setup.getSolutionPath()
+    return [np.array([path.getState(k)[i] for i in range(7)]) for k in range(path.getStateCount())]
+
+
+def time_path(robot: Panda, waypoints: list[np.ndarray], speed: float = 0.5, dt: float = 1 / 60) -> tuple[np.ndarray, np.ndarray]:
+    """Time-optimal timing under scaled velocity and acceleration limits -> (times, positions)."""
+    qs = np.asarray(waypoints)
+    keep = np.concatenate([[True], np.abs(np.diff(qs, axis=0)).max(axis=1) > 1e-6])
+    qs = qs[keep]  # a spline needs strictly increasing knots: drop repeated configurations
+    if len(qs) == 1:
+        return np.array([0.0]), qs[:1]
+    # a knot per small joint step keeps the spline close to the collision-checked segments
+    dense = [qs[0]]
+    for a, b in zip(qs[:-1], qs[1:], strict=True):
+        n = max(1, int(np.ceil(np.abs(b - a).max() / 0.1)))
+        dense += [a + (b - a) * s for s in np.linspace(0, 1, n + 1)[1:]]
+    dense = np.asarray(dense)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
+    path = ta.SplineInterpolator(s / s[-1], dense)
+    vlim = np.column_stack([-robot.velocity_limit, robot.velocity_limit]) * speed
+    alim = np.column_stack([-ACCELERATION_LIMIT, ACCELERATION_LIMIT]) * speed
+    algo = ta_algo.TOPPRA(
+        [ta_constraint.JointVelocityConstraint(vlim), ta_constraint.JointAccelerationConstraint(alim)],
+        path,
+        parametrizer="ParametrizeConstAccel",
+    )
+    traj = algo.compute_trajectory()
+    if traj is None:
+        raise RuntimeError("toppra found no feasible timing for the path")
+    times = np.arange(0.0, traj.duration + dt, dt)
+    times[-1] = min(times[-1], traj.duration)
+    return times, traj(times)

@@ -1,0 +1,84 @@
+"""IK, collision-free planning and timing for the Panda, in-process."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rndf_planner.core import PlannerCore
+from rndf_planner.kinematics import HOME
+from rndf_planner.planning import ACCELERATION_LIMIT, Scene
+from rndf_protocol import InvalidArgument, NotFound
+from rndf_protocol.messages import PlanRequest, Pose
+
+
+@pytest.fixture(scope="module")
+def core():
+    return PlannerCore()
+
+
+def _down(x: float, y: float, z: float) -> Pose:
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # tool z pointing down
+    T[:3, 3] = [x, y, z]
+    return Pose(T)
+
+
+def test_ik_reaches_the_pose_within_limits(core):
+    robot = core.robot
+    for target in [_down(0.5, 0.1, 0.85), _down(0.4, -0.25, 0.75), _down(0.6, 0.0, 0.7)]:
+        q = robot.ik(target.matrix, [HOME])
+        assert q is not None
+        assert np.all(q >= robot.lower - 1e-9) and np.all(q <= robot.upper + 1e-9)
+        np.testing.assert_allclose(robot.fk(q), target.matrix, atol=1e-3)
+    assert robot.ik(_down(2.0, 0.0, 0.8).matrix, [HOME]) is None
+
+
+def test_plan_is_timed_within_limits_and_ends_at_the_goal(core):
+    goal = _down(0.55, 0.15, 0.8)
+    reply = core.plan(PlanRequest(HOME, [goal]))
+    traj = reply.trajectory
+    assert np.all(np.diff(traj.times) > 0)
+    np.testing.assert_allclose(traj.positions[0], HOME)
+    np.testing.assert_allclose(core.robot.fk(traj.positions[-1]), goal.matrix, atol=2e-3)
+    dt = np.diff(traj.times)[:, None]
+    vel = np.diff(traj.positions, axis=0) / dt
+    assert np.all(np.abs(vel) <= core.robot.velocity_limit * core.cfg.speed * 1.1 + 1e-3)
+    acc = np.diff(vel, axis=0) / dt[1:]
+    assert np.percentile(np.abs(acc) / (ACCELERATION_LIMIT * core.cfg.speed), 99) < 1.5
+
+
+def test_plan_avoids_obstacle_points(core):
+    # a wall of points between the start pose and the goal
+    ys = np.linspace(-0.05, 0.05, 15)
+    zs = np.linspace(0.63, 1.05, 30)
+    xs = np.linspace(0.35, 0.7, 30)
+    wall = np.array([[x, y, z] for x in xs for y in ys[::7] for z in zs])
+    start = core.robot.ik(_down(0.5, 0.25, 0.8).matrix, [HOME])
+    goal = _down(0.5, -0.25, 0.8)
+    reply = core.plan(PlanRequest(start, [goal], obstacles=wall))
+    scene = Scene(core.robot, wall, core.cfg.table_height)
+    assert all(scene.valid(q) for q in reply.trajectory.positions[::3])
+    np.testing.assert_allclose(core.robot.fk(reply.trajectory.positions[-1])[:3, 3], goal.matrix[:3, 3], atol=2e-3)
+
+
+def test_straight_final_approach_and_gripper_channel(core):
+    pre, grasp = _down(0.55, 0.0, 0.85), _down(0.55, 0.0, 0.75)
+    reply = core.plan(PlanRequest(HOME, [pre, grasp], linear=[False, True], gripper=[0.08, 0.02]))
+    traj = reply.trajectory
+    tcp = np.array([core.robot.fk(q)[:3, 3] for q in traj.positions])
+    after = tcp[np.argmin(np.linalg.norm(tcp - pre.matrix[:3, 3], axis=1)) :]
+    off_line = np.linalg.norm(after[:, :2] - [0.55, 0.0], axis=1)
+    assert off_line.max() < 0.005, "the final approach must follow the straight tool line"
+    assert traj.gripper[0] == pytest.approx(0.08) and traj.gripper[-1] == pytest.approx(0.02)
+
+
+def test_bad_requests(core):
+    with pytest.raises(InvalidArgument, match="waypoints"):
+        core.plan(PlanRequest(HOME, []))
+    with pytest.raises(InvalidArgument, match="joint limits"):
+        core.plan(PlanRequest(np.full(7, 4.0), [_down(0.5, 0.0, 0.8)]))
+    with pytest.raises(InvalidArgument, match="linear"):
+        core.plan(PlanRequest(HOME, [_down(0.5, 0.0, 0.8)], linear=[True, False]))
+    with pytest.raises(NotFound, match="inverse-kinematics"):
+        core.plan(PlanRequest(HOME, [_down(1.5, 0.0, 0.8)]))
