@@ -7,6 +7,8 @@ A straight joint-space segment is tried first; OMPL is asked only when it collid
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import toppra as ta
 import toppra.algorithm as ta_algo
@@ -91,7 +93,7 @@ def time_path(robot: Panda, waypoints: list[np.ndarray], speed: float = 0.5, dt:
         return np.array([0.0]), qs[:1]
     # a knot per small joint step keeps the spline close to the collision-checked segments
     dense = [qs[0]]
-    for a, b in zip(qs[:-1], qs[1:], strict=True):
+    for a, b in itertools.pairwise(qs):
         n = max(1, int(np.ceil(np.abs(b - a).max() / 0.1)))
         dense += [a + (b - a) * s for s in np.linspace(0, 1, n + 1)[1:]]
     dense = np.asarray(dense)
