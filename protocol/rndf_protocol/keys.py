@@ -11,7 +11,7 @@ VERBS: dict[str, tuple[str, ...]] = {
     "solver": ("solve", "teach", "tasks"),
     "grasp": ("propose",),
     "planner": ("plan", "execute"),
-    "sim": ("reset", "capture", "robot_state", "judge"),
+    "sim": ("reset", "capture", "robot_state", "follow", "judge"),
 }
 
 PLACE_POSE = f"{PREFIX}/place_pose"

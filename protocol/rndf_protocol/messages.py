@@ -361,5 +361,6 @@ REQUEST_TYPES: dict[str, type] = {
     "sim/reset": ResetRequest,
     "sim/capture": CaptureRequest,
     "sim/robot_state": RobotStateRequest,
+    "sim/follow": ExecuteRequest,
     "sim/judge": JudgeRequest,
 }

@@ -8,14 +8,15 @@ centimetre, as the paper's final approach for hanging). The whole path is timed 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 
 from rndf_planner.config import PlannerConfig
 from rndf_planner.kinematics import Panda
 from rndf_planner.planning import Scene, plan_path, time_path
-from rndf_protocol.errors import InvalidArgument, NotFound
-from rndf_protocol.messages import PlanReply, PlanRequest, Trajectory
+from rndf_protocol.errors import InvalidArgument, NotFound, Unavailable
+from rndf_protocol.messages import ExecuteReply, ExecuteRequest, PlanReply, PlanRequest, Trajectory
 
 
 def _interpolate_pose(a: np.ndarray, b: np.ndarray, s: float) -> np.ndarray:
@@ -29,8 +30,9 @@ def _interpolate_pose(a: np.ndarray, b: np.ndarray, s: float) -> np.ndarray:
 
 
 class PlannerCore:
-    def __init__(self, cfg: PlannerConfig = PlannerConfig()) -> None:
+    def __init__(self, cfg: PlannerConfig = PlannerConfig(), driver: Callable[[ExecuteRequest], ExecuteReply] | None = None) -> None:
         self.cfg = cfg
+        self.driver = driver  # the robot's trajectory interface (the sim's `follow`, or a real arm's)
         T = np.eye(4)
         T[:3, 3] = cfg.base
         self.robot = Panda(T)
@@ -81,6 +83,20 @@ class PlannerCore:
             q = path[-1]
         times, positions, gripper = self._timed(path, widths)
         return PlanReply(Trajectory(times, positions, gripper), {"plan_s": time.perf_counter() - start_t, "duration_s": float(times[-1])})
+
+    def execute(self, req: ExecuteRequest) -> ExecuteReply:
+        traj = req.trajectory
+        if len(traj.times) == 0 or traj.positions.shape != (len(traj.times), 7):
+            raise InvalidArgument("trajectory: positions must be (T, 7) for T times")
+        if np.any(traj.positions < self.robot.lower - 1e-6) or np.any(traj.positions > self.robot.upper + 1e-6):
+            raise InvalidArgument("trajectory.positions: outside the Panda's joint limits")
+        if len(traj.times) > 1:
+            vel = np.abs(np.diff(traj.positions, axis=0)) / np.diff(traj.times)[:, None]
+            if np.any(vel > self.robot.velocity_limit * 1.05):
+                raise InvalidArgument("trajectory: exceeds the Panda's joint velocity limits")
+        if self.driver is None:
+            raise Unavailable("no robot driver is connected to this planner")
+        return self.driver(req)
 
     def _timed(self, path: list[np.ndarray], widths: list[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Time each run of equal gripper width separately; a gripper change is a 0.5 s pause."""

@@ -1,4 +1,4 @@
-"""rndf-planner: IK, collision-free planning and timing; execution lands with issue #7."""
+"""rndf-planner: IK, collision-free planning and timing, and execution through the robot driver."""
 
 from __future__ import annotations
 
@@ -7,18 +7,23 @@ from pathlib import Path
 from rndf_planner import __version__
 from rndf_planner.config import PlannerConfig
 from rndf_planner.core import PlannerCore
+from rndf_protocol import keys
 from rndf_protocol.config import load_service_config
-from rndf_protocol.messages import ExecuteRequest, PlanRequest
-from rndf_protocol.transport import run_service, unimplemented
+from rndf_protocol.messages import ExecuteReply, ExecuteRequest, PlanRequest
+from rndf_protocol.transport import ServiceRuntime, call
 
 
 def main(argv: list[str] | None = None) -> None:
     cfg = load_service_config(PlannerConfig, "planner", Path(__file__).with_name("config.toml"), argv)
-    verbs = {
-        "plan": (PlanRequest, PlannerCore(cfg).plan),
-        "execute": (ExecuteRequest, unimplemented("planner/execute", issue=7)),
-    }
-    run_service("planner", __version__, verbs, workers=cfg.workers)
+    runtime = ServiceRuntime("planner", __version__, workers=cfg.workers)
+
+    def drive(req: ExecuteRequest) -> ExecuteReply:  # the robot driver (the sim, or a real arm's bridge)
+        return call(runtime.session, keys.verb("sim", "follow"), req, ExecuteReply, timeout=float(req.trajectory.times[-1]) * 4 + 30)
+
+    core = PlannerCore(cfg, drive)
+    runtime.serve("plan", PlanRequest, core.plan)
+    runtime.serve("execute", ExecuteRequest, core.execute)
+    runtime.run_forever()
 
 
 if __name__ == "__main__":

@@ -7,9 +7,22 @@ import threading
 import numpy as np
 
 from rndf_protocol.errors import InvalidArgument, NotFound
-from rndf_protocol.messages import CameraFrame, CaptureReply, CaptureRequest, Pose, ResetReply, ResetRequest
+from rndf_protocol.messages import (
+    CameraFrame,
+    CaptureReply,
+    CaptureRequest,
+    ExecuteReply,
+    ExecuteRequest,
+    JudgeReply,
+    JudgeRequest,
+    Pose,
+    ResetReply,
+    ResetRequest,
+    RobotStateReply,
+    RobotStateRequest,
+)
 from rndf_sim.objects import CATEGORIES, load_mesh_object, make_object
-from rndf_sim.world import World
+from rndf_sim.world import HOME, TABLE_HEIGHT, World
 
 
 class SimCore:
@@ -23,6 +36,8 @@ class SimCore:
         with self._lock:
             for role in list(self.world.objects):
                 self.world.remove(role)
+            if self.world.robot is not None:
+                self.world.reset_robot(HOME, 0.08)
             for role, spec in req.objects.items():
                 if spec.category not in CATEGORIES:
                     raise InvalidArgument(f"objects[{role!r}].category: unknown {spec.category!r}; known: {', '.join(CATEGORIES)}")
@@ -51,3 +66,36 @@ class SimCore:
             CameraFrame(np.nan_to_num(depth, posinf=0.0), cam.intrinsics.matrix, Pose(cam.T_world_cam), seg) for cam, depth, seg in frames
         ]
         return CaptureReply(out, roles)
+
+    def robot_state(self, _: RobotStateRequest) -> RobotStateReply:
+        with self._lock:
+            q, width = self.world.joint_state()
+        T = np.eye(4)
+        T[:3, 3] = [0.0, 0.0, TABLE_HEIGHT]
+        return RobotStateReply(q, width, Pose(T))
+
+    def follow(self, req: ExecuteRequest) -> ExecuteReply:
+        """The robot driver's verb: track a trajectory (what a real Panda's controller would do)."""
+        traj = req.trajectory
+        n = len(traj.times)
+        if n == 0 or traj.positions.shape != (n, 7) or traj.gripper.shape != (n,):
+            raise InvalidArgument("trajectory: times (T,), positions (T, 7) and gripper (T,) must agree")
+        if np.any(np.diff(traj.times) <= 0) or traj.times[0] < 0:
+            raise InvalidArgument("trajectory.times: must start at >= 0 and increase strictly")
+        with self._lock:
+            final = self.world.follow(traj.times, traj.positions, traj.gripper)
+        error = float(np.abs(final - traj.positions[-1]).max())
+        ok = error < 0.05
+        return ExecuteReply(ok, "ok" if ok else f"tracking error {error:.3f} rad at the end (blocked by contact?)", final)
+
+    def judge(self, req: JudgeRequest) -> JudgeReply:
+        from rndf_sim.relations import judge
+
+        if set(self.world.objects) != {"A", "B"}:
+            raise InvalidArgument("judge: the scene must hold objects A and B (reset it first)")
+        with self._lock:
+            try:
+                ok, reason, checks = judge(self.world, req.task)
+            except ValueError as exc:
+                raise InvalidArgument(str(exc)) from None
+        return JudgeReply(ok, reason, checks)

@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from rndf_protocol.config import load_service_config
-from rndf_protocol.messages import CaptureRequest, JudgeRequest, ResetRequest, RobotStateRequest
-from rndf_protocol.transport import run_service, unimplemented
+from rndf_protocol.messages import CaptureRequest, ExecuteRequest, JudgeRequest, ResetRequest, RobotStateRequest
+from rndf_protocol.transport import run_service
 from rndf_sim import __version__
 from rndf_sim.config import SimConfig
 from rndf_sim.core import SimCore
@@ -18,8 +18,9 @@ def main(argv: list[str] | None = None) -> None:
     verbs = {
         "reset": (ResetRequest, core.reset),
         "capture": (CaptureRequest, core.capture),
-        "robot_state": (RobotStateRequest, unimplemented("sim/robot_state", issue=7)),
-        "judge": (JudgeRequest, unimplemented("sim/judge", issue=6)),
+        "robot_state": (RobotStateRequest, core.robot_state),
+        "follow": (ExecuteRequest, core.follow),
+        "judge": (JudgeRequest, core.judge),
     }
     run_service("sim", __version__, verbs, workers=cfg.workers)
 

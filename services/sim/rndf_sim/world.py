@@ -22,6 +22,10 @@ from rndf_sim.cameras import CameraIntrinsics, backproject, look_at
 from rndf_sim.objects import ObjectInstance
 
 TABLE_HEIGHT = 0.625  # top of pybullet_data's table/table.urdf
+ARM_JOINTS = list(range(7))
+FINGER_JOINTS = [9, 10]
+TCP_LINK = 11  # panda_grasptarget: between the fingertips, z approach, y closing
+HOME = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
 WORKSPACE_CENTRE = np.array([0.55, 0.0, TABLE_HEIGHT])
 DENSITY_KG_M3 = 600.0
 CACHE_DIR = Path(os.environ.get("RNDF_CACHE", Path.home() / ".cache" / "rndf"))
@@ -115,6 +119,8 @@ class World:
             )
         self.cameras = cameras if cameras is not None else default_cameras()
         self.objects: dict[str, int] = {}
+        if self.robot is not None:
+            self.reset_robot(HOME, 0.08)
 
     def close(self) -> None:
         pb.disconnect(self.client)
@@ -192,6 +198,48 @@ class World:
         T[:3, 3] = centre - R @ obj.mesh.bounds.mean(axis=0)
         self.add_object(role, obj, T, fixed=True)
         return T
+
+    # --- the robot --------------------------------------------------------------------------
+
+    def reset_robot(self, q: list[float] | np.ndarray, width: float) -> None:
+        for j, v in zip(ARM_JOINTS, q, strict=True):
+            pb.resetJointState(self.robot, j, float(v), physicsClientId=self.client)
+        for j in FINGER_JOINTS:
+            pb.resetJointState(self.robot, j, width / 2, physicsClientId=self.client)
+        self._command(np.asarray(q, float), width)
+
+    def _command(self, q: np.ndarray, width: float) -> None:
+        pb.setJointMotorControlArray(
+            self.robot,
+            ARM_JOINTS,
+            pb.POSITION_CONTROL,
+            targetPositions=list(q),
+            forces=[87.0] * 4 + [12.0] * 3,
+            physicsClientId=self.client,
+        )
+        pb.setJointMotorControlArray(
+            self.robot, FINGER_JOINTS, pb.POSITION_CONTROL, targetPositions=[width / 2] * 2, forces=[40.0] * 2, physicsClientId=self.client
+        )
+
+    def joint_state(self) -> tuple[np.ndarray, float]:
+        arm = [pb.getJointState(self.robot, j, physicsClientId=self.client)[0] for j in ARM_JOINTS]
+        fingers = [pb.getJointState(self.robot, j, physicsClientId=self.client)[0] for j in FINGER_JOINTS]
+        return np.asarray(arm), float(sum(fingers))
+
+    def tcp_pose(self) -> np.ndarray:
+        state = pb.getLinkState(self.robot, TCP_LINK, computeForwardKinematics=True, physicsClientId=self.client)
+        return pb_to_pose(state[4], state[5])
+
+    def follow(self, times: np.ndarray, positions: np.ndarray, gripper: np.ndarray, settle_s: float = 0.3) -> np.ndarray:
+        """Track a timed joint trajectory with position control at the physics rate (240 Hz),
+        the gripper commanded alongside; objects move only through contact and friction."""
+        dt = 1 / 240
+        for t in np.arange(0.0, float(times[-1]) + settle_s, dt):
+            q = np.array([np.interp(t, times, positions[:, j]) for j in range(7)])
+            width = float(gripper[min(np.searchsorted(times, t, side="right") - 1, len(gripper) - 1)])
+            self._command(q, width)
+            pb.stepSimulation(physicsClientId=self.client)
+        return self.joint_state()[0]
 
     # --- cameras ------------------------------------------------------------------------------
 
