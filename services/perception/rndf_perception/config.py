@@ -9,9 +9,10 @@ from rndf_protocol.config import ServiceConfig
 
 @dataclass(frozen=True)
 class PerceptionConfig(ServiceConfig):
-    # workspace box in the world frame (metres): above the table, in front of the robot
-    workspace_min: tuple[float, ...] = (0.15, -0.6, 0.6)
-    workspace_max: tuple[float, ...] = (1.0, 0.6, 1.3)
+    # workspace box in the world frame (metres): above the table, in front of the robot and
+    # clear of the arm in its home pose (whose hand reaches x = 0.31 m, z = 1.11 m)
+    workspace_min: tuple[float, ...] = (0.32, -0.6, 0.6)
+    workspace_max: tuple[float, ...] = (1.0, 0.6, 1.07)
     table_height: float = 0.625
     plane_distance: float = 0.006  # points this close to the table plane are table
     voxel: float = 0.003

@@ -38,6 +38,9 @@ class PlannerCore:
         self.robot = Panda(T)
 
     def _linear(self, scene: Scene, q: np.ndarray, goal: np.ndarray, index: int) -> list[np.ndarray]:
+        """Straight tool line; the held object may touch the obstacles here (that is the point of a
+        final approach: it ends in contact), so only the arm is checked."""
+        scene = Scene(scene.robot, scene.obstacles, scene.table_height)
         start = self.robot.fk(q)
         n = max(2, int(np.ceil(np.linalg.norm(goal[:3, 3] - start[:3, 3]) / self.cfg.linear_step_m)) + 1)
         path = []
@@ -70,7 +73,10 @@ class PlannerCore:
                 goal = self.robot.ik(pose.matrix, [q], rng=rng)
                 if goal is None:
                     raise NotFound(f"waypoints[{k}]: no inverse-kinematics solution within the joint limits")
-                found = plan_path(scene, q, goal, self.cfg.plan_timeout_s)
+                try:
+                    found = plan_path(scene, q, goal, self.cfg.plan_timeout_s)
+                except InvalidArgument as exc:
+                    raise NotFound(f"waypoints[{k}]: {exc.message}") from None
                 if found is None:
                     raise NotFound(f"waypoints[{k}]: no collision-free path found in {self.cfg.plan_timeout_s:.0f} s")
                 segment = found[1:]

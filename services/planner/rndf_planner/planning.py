@@ -16,6 +16,7 @@ import toppra.constraint as ta_constraint
 from scipy.spatial import cKDTree
 
 from rndf_planner.kinematics import Panda
+from rndf_protocol.errors import InvalidArgument
 
 # Franka's published acceleration limits (rad/s^2); both limits are scaled for a gentle motion
 ACCELERATION_LIMIT = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
@@ -26,6 +27,7 @@ class Scene:
         self, robot: Panda, obstacles: np.ndarray, table_height: float, carried: np.ndarray | None = None, margin: float = 0.01
     ) -> None:
         self.robot = robot
+        self.obstacles = obstacles
         self.tree = cKDTree(obstacles) if len(obstacles) else None
         self.table_height = table_height
         self.carried = carried  # (M, 3) points in the tool frame
@@ -52,9 +54,11 @@ class Scene:
 
 
 def plan_path(scene: Scene, start: np.ndarray, goal: np.ndarray, timeout_s: float = 2.0) -> list[np.ndarray] | None:
-    """Waypoints from start to goal (inclusive), or None when no path was found in time."""
-    if not scene.valid(start) or not scene.valid(goal):
-        return None
+    """Waypoints from start to goal (inclusive), or None when no path was found in time.
+    A start or goal in collision is an InvalidArgument naming which."""
+    for name, q in (("start", start), ("goal", goal)):
+        if not scene.valid(q):
+            raise InvalidArgument(f"the {name} configuration is in collision (with the obstacles, the table, or the held object)")
     if scene.segment_valid(start, goal):
         return [start, goal]
     from ompl import base as ob
@@ -111,4 +115,5 @@ def time_path(robot: Panda, waypoints: list[np.ndarray], speed: float = 0.5, dt:
         raise RuntimeError("toppra found no feasible timing for the path")
     times = np.arange(0.0, traj.duration + dt, dt)
     times[-1] = min(times[-1], traj.duration)
-    return times, traj(times)
+    # the spline through the knots may overshoot a knot that sits on a joint limit by a hair
+    return times, np.clip(traj(times), robot.lower, robot.upper)

@@ -16,18 +16,24 @@ from pathlib import Path
 
 import numpy as np
 
-from rndf_protocol import RndfError, Unavailable, keys
+from rndf_protocol import Internal, NotFound, RndfError, Unavailable, keys
 from rndf_protocol.messages import (
     CaptureReply,
     CaptureRequest,
+    ExecuteReply,
+    ExecuteRequest,
     GraspReply,
     GraspRequest,
     JudgeReply,
     JudgeRequest,
     ObjectSpec,
+    PlanReply,
+    PlanRequest,
     Pose,
     ResetReply,
     ResetRequest,
+    RobotStateReply,
+    RobotStateRequest,
     SegmentReply,
     SegmentRequest,
     SolveReply,
@@ -46,6 +52,7 @@ class Episode:
     stages: list[dict] = field(default_factory=list)
     success: bool = False
     T_B: list | None = None
+    reason: str = ""
 
     def run(self, name: str, fn: Callable[[], object]) -> object:
         start = time.perf_counter()
@@ -58,7 +65,14 @@ class Episode:
         return result
 
     def to_json(self) -> dict:
-        return {"task": self.task, "seed": self.seed, "success": self.success, "T_B": self.T_B, "stages": self.stages}
+        return {
+            "task": self.task,
+            "seed": self.seed,
+            "success": self.success,
+            "reason": self.reason,
+            "T_B": self.T_B,
+            "stages": self.stages,
+        }
 
 
 def scene(task: str, seed: int) -> ResetRequest:
@@ -76,6 +90,67 @@ def scene(task: str, seed: int) -> ResetRequest:
     return ResetRequest(objects, seed)
 
 
+APPROACH_M = 0.10  # pre-grasp / pre-place offset, then a straight final approach
+LIFT_M = 0.15
+
+
+def _offset(T: np.ndarray, world: np.ndarray) -> Pose:
+    out = T.copy()
+    out[:3, 3] += world
+    return Pose(out)
+
+
+def plan_pick_and_place(
+    session, start: np.ndarray, grasps: list, T_B: np.ndarray, clouds: dict, timeout: float
+) -> tuple[PlanReply, PlanReply]:
+    """Pick: above the grasp, straight down the approach, close, lift. Place: the carried object
+    to above its place pose (T_B @ grasp), straight down, open, straight back up. The first grasp
+    (by score) whose whole motion plans is used."""
+    errors = []
+    for g in grasps:
+        G = g.pose.matrix
+        place = T_B @ G
+        pre_grasp = _offset(G, -G[:3, 2] * APPROACH_M)
+        lifted = _offset(G, np.array([0.0, 0.0, LIFT_M]))
+        stage = "pick"
+        try:
+            pick = call(
+                session,
+                keys.verb("planner", "plan"),
+                PlanRequest(start, [pre_grasp, Pose(G), Pose(G), lifted], clouds["A"], [False, True, True, True], [0.08, 0.08, 0.0, 0.0]),
+                PlanReply,
+                timeout,
+            )
+            stage = "place"
+            carried = (clouds["B"] - G[:3, 3]) @ G[:3, :3]
+            above = _offset(place, np.array([0.0, 0.0, APPROACH_M]))
+            place_plan = call(
+                session,
+                keys.verb("planner", "plan"),
+                PlanRequest(
+                    pick.trajectory.positions[-1],
+                    [above, Pose(place), Pose(place), above],
+                    clouds["A"],
+                    [False, True, True, True],
+                    [0.0, 0.0, 0.08, 0.08],
+                    carried,
+                ),
+                PlanReply,
+                timeout,
+            )
+            return pick, place_plan
+        except RndfError as exc:
+            errors.append(f"{stage}: {exc.message}")
+    raise NotFound(f"no grasp of {len(grasps)} led to a plannable pick and place: {errors[:3]}")
+
+
+def _execute(session, plan: PlanReply, timeout: float) -> ExecuteReply:
+    done = call(session, keys.verb("planner", "execute"), ExecuteRequest(plan.trajectory), ExecuteReply, timeout * 3)
+    if not done.ok:
+        raise Internal(done.message)
+    return done
+
+
 def run_episode(session, task: str, seed: int, timeout: float = 60.0) -> Episode:
     ep = Episode(task, seed)
     cat_a, cat_b = relation(task).category_A, relation(task).category_B
@@ -91,13 +166,21 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0) -> Episode
         # the relation first (it needs only the clouds), then how to carry it out
         solved = ep.run("solve", lambda: call(session, keys.verb("solver", "solve"), SolveRequest(task, seg.clouds), SolveReply, timeout))
         ep.T_B = solved.T_B.matrix.tolist()
-        ep.run(
+        grasps = ep.run(
             "grasp",
             lambda: call(session, keys.verb("grasp", "propose"), GraspRequest(seg.clouds["B"], seg.clouds["A"]), GraspReply, timeout),
         )
+        state = call(session, keys.verb("sim", "robot_state"), RobotStateRequest(), RobotStateReply, timeout)
+        pick, place = ep.run(
+            "plan", lambda: plan_pick_and_place(session, state.positions, grasps.grasps, solved.T_B.matrix, seg.clouds, timeout)
+        )
+        for name, plan in (("pick", pick), ("place", place)):
+            ep.run(name, lambda plan=plan: _execute(session, plan, timeout))
         verdict = ep.run("judge", lambda: call(session, keys.verb("sim", "judge"), JudgeRequest(task), JudgeReply, timeout))
         ep.success = verdict.success
-    except RndfError:
+        ep.reason = verdict.reason
+    except RndfError as exc:
+        ep.reason = str(exc)
         ep.success = False
     return ep
 
@@ -131,5 +214,5 @@ def demo(task: str, seed: int, as_json: bool, endpoint: str | None = None) -> in
         for st in ep.stages:
             mark = "ok " if st["ok"] else "FAILED"
             print(f"  {st['stage']:<11} {mark:<6} {st['seconds']:7.3f} s  {st.get('error', '')}")
-        print(f"{task} seed {seed}: {'success' if ep.success else 'not a success'}")
+        print(f"{task} seed {seed}: {'success' if ep.success else 'not a success'} ({ep.reason})")
     return 0 if ep.success else 1

@@ -209,12 +209,14 @@ class World:
         self._command(np.asarray(q, float), width)
 
     def _command(self, q: np.ndarray, width: float) -> None:
+        # the URDF's inertias are placeholders (0.1 kg m^2 per link), so the wrist needs more than
+        # the real 12 N m to hold a pose under load; 50 N m tracks like the real arm does
         pb.setJointMotorControlArray(
             self.robot,
             ARM_JOINTS,
             pb.POSITION_CONTROL,
             targetPositions=list(q),
-            forces=[87.0] * 4 + [12.0] * 3,
+            forces=[87.0] * 4 + [50.0] * 3,
             physicsClientId=self.client,
         )
         pb.setJointMotorControlArray(
