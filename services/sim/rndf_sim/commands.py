@@ -104,7 +104,7 @@ def _eval(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     from rndf_sim.demo import demo
 
-    return demo(args.task, args.seed, args.json, args.connect)
+    return demo(args.task, args.seed, args.json, args.connect, args.episodes, args.record_dir or None)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -149,4 +149,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     de.add_argument("--seed", type=int, default=0)
     de.add_argument("--connect", default=None, help="use the stack behind this router endpoint")
     de.add_argument("--json", action="store_true")
+    de.add_argument("--record-dir", default="runs/demo", help="where each episode's Rerun .rrd goes ('' for none)")
+    de.add_argument("--episodes", type=int, default=1, help="several episodes (seeds seed, seed+1, ...): per-stage success")
     de.set_defaults(func=_demo)

@@ -41,6 +41,7 @@ from rndf_protocol.messages import (
 )
 from rndf_protocol.transport import SessionConfig, call, live_services, open_session
 from rndf_sim.objects import SPLITS
+from rndf_sim.recording import EpisodeRecording
 from rndf_sim.task_table import relation
 from rndf_sim.world import TABLE_HEIGHT, WORKSPACE_CENTRE
 
@@ -49,6 +50,7 @@ from rndf_sim.world import TABLE_HEIGHT, WORKSPACE_CENTRE
 class Episode:
     task: str
     seed: int
+    recording: EpisodeRecording | None = None
     stages: list[dict] = field(default_factory=list)
     success: bool = False
     T_B: list | None = None
@@ -59,10 +61,15 @@ class Episode:
         try:
             result = fn()
         except RndfError as exc:
-            self.stages.append({"stage": name, "ok": False, "seconds": round(time.perf_counter() - start, 3), "error": str(exc)})
+            self._record({"stage": name, "ok": False, "seconds": round(time.perf_counter() - start, 3), "error": str(exc)})
             raise
-        self.stages.append({"stage": name, "ok": True, "seconds": round(time.perf_counter() - start, 3)})
+        self._record({"stage": name, "ok": True, "seconds": round(time.perf_counter() - start, 3)})
         return result
+
+    def _record(self, entry: dict) -> None:
+        self.stages.append(entry)
+        if self.recording is not None:
+            self.recording.stage(entry["stage"], entry["ok"], entry["seconds"], entry.get("error", ""))
 
     def to_json(self) -> dict:
         return {
@@ -151,8 +158,8 @@ def _execute(session, plan: PlanReply, timeout: float) -> ExecuteReply:
     return done
 
 
-def run_episode(session, task: str, seed: int, timeout: float = 60.0) -> Episode:
-    ep = Episode(task, seed)
+def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording: EpisodeRecording | None = None) -> Episode:
+    ep = Episode(task, seed, recording)
     cat_a, cat_b = relation(task).category_A, relation(task).category_B
     try:
         ep.run("scene", lambda: call(session, keys.verb("sim", "reset"), scene(task, seed), ResetReply, timeout))
@@ -166,6 +173,11 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0) -> Episode
         # the relation first (it needs only the clouds), then how to carry it out
         solved = ep.run("solve", lambda: call(session, keys.verb("solver", "solve"), SolveRequest(task, seg.clouds), SolveReply, timeout))
         ep.T_B = solved.T_B.matrix.tolist()
+        if recording is not None:
+            for role, cloud in seg.clouds.items():
+                recording.cloud(role, cloud)
+            recording.cloud("B_solved", seg.clouds["B"] @ solved.T_B.matrix[:3, :3].T + solved.T_B.matrix[:3, 3])
+            recording.pose("T_B", solved.T_B.matrix)
         grasps = ep.run(
             "grasp",
             lambda: call(session, keys.verb("grasp", "propose"), GraspRequest(seg.clouds["B"], seg.clouds["A"]), GraspReply, timeout),
@@ -174,6 +186,9 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0) -> Episode
         pick, place = ep.run(
             "plan", lambda: plan_pick_and_place(session, state.positions, grasps.grasps, solved.T_B.matrix, seg.clouds, timeout)
         )
+        if recording is not None:
+            for k, g in enumerate(grasps.grasps[:5]):
+                recording.pose(f"grasps/{k}", g.pose.matrix)
         for name, plan in (("pick", pick), ("place", place)):
             ep.run(name, lambda plan=plan: _execute(session, plan, timeout))
         verdict = ep.run("judge", lambda: call(session, keys.verb("sim", "judge"), JudgeRequest(task), JudgeReply, timeout))
@@ -185,7 +200,17 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0) -> Episode
     return ep
 
 
-def demo(task: str, seed: int, as_json: bool, endpoint: str | None = None) -> int:
+def summarise(episodes: list[Episode]) -> dict:
+    """Per stage: the fraction of episodes that got through it (of those that reached it)."""
+    out: dict = {"episodes": len(episodes), "success_rate": float(np.mean([e.success for e in episodes]))}
+    for stage in ("perception", "solve", "grasp", "plan", "pick", "place"):
+        reached = [st for e in episodes for st in e.stages if st["stage"] == stage]
+        out[f"{stage}_ok"] = f"{sum(st['ok'] for st in reached)}/{len(reached)}"
+    out["failures"] = sorted({e.reason for e in episodes if not e.success})
+    return out
+
+
+def demo(task: str, seed: int, as_json: bool, endpoint: str | None = None, episodes: int = 1, record_dir: str | None = "runs/demo") -> int:
     from rndf_client.launcher import Launcher
 
     launcher, session = None, None
@@ -202,17 +227,28 @@ def demo(task: str, seed: int, as_json: bool, endpoint: str | None = None) -> in
             launcher = Launcher(log_dir=Path("logs/services"))
             launcher.start()
             session = open_session(SessionConfig(connect=(launcher.endpoint,)))
-        ep = run_episode(session, task, seed)
+        eps = []
+        for k in range(episodes):
+            rec = EpisodeRecording(Path(record_dir) / f"{task}_seed{seed + k}.rrd", task, seed + k) if record_dir else None
+            eps.append(run_episode(session, task, seed + k, recording=rec))
+            if rec is not None:
+                rec.close()
     finally:
         if session is not None:
             session.close()
         if launcher is not None:
             launcher.stop()
-    if as_json:
-        print(json.dumps(ep.to_json()))
+    if episodes > 1:
+        summary = {"task": task, **summarise(eps)}
+        print(json.dumps(summary if not as_json else {**summary, "episodes_detail": [e.to_json() for e in eps]}))
+    elif as_json:
+        print(json.dumps(eps[0].to_json()))
     else:
+        ep = eps[0]
         for st in ep.stages:
             mark = "ok " if st["ok"] else "FAILED"
             print(f"  {st['stage']:<11} {mark:<6} {st['seconds']:7.3f} s  {st.get('error', '')}")
         print(f"{task} seed {seed}: {'success' if ep.success else 'not a success'} ({ep.reason})")
-    return 0 if ep.success else 1
+        if record_dir:
+            print(f"recording: {Path(record_dir) / f'{task}_seed{seed}.rrd'} (open with `rerun FILE`)")
+    return 0 if all(e.success for e in eps) else 1
