@@ -101,6 +101,23 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _grasp_eval(args: argparse.Namespace) -> int:
+    from rndf_sim.grasp_eval import grasp_trials
+
+    figures = grasp_trials(args.categories, args.trials, args.seed)
+    print(json.dumps(figures))
+    if args.save:
+        from rndf_client.results import save_record
+
+        save_record(
+            args.save,
+            "Grasp success in simulation",
+            figures,
+            "Unseen instances upright; antipodal grasp on the rendered cloud, planned pick (pre-grasp, straight approach, close, lift 15 cm); success: the object rises with the hand.",
+        )
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from rndf_sim.demo import demo
 
@@ -144,6 +161,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     ev.add_argument("--in-process", action="store_true", help="run solver and descriptor here (development)")
     ev.add_argument("--task-dir", default="~/.local/share/rndf/tasks", help="with --in-process: taught tasks")
     ev.set_defaults(func=_eval)
+    ge = sub.add_parser("eval-grasp", help="grasp success in simulation (grasp + planner cores in-process)")
+    ge.add_argument("--categories", nargs="+", default=["mug", "bowl", "bottle"])
+    ge.add_argument("--trials", type=int, default=10, help="per category")
+    ge.add_argument("--seed", type=int, default=0)
+    ge.add_argument("--save", default=None)
+    ge.set_defaults(func=_grasp_eval)
     de = sub.add_parser("demo", help="one simulated pick-and-place episode through the services")
     de.add_argument("--task", default="mug_on_rack", choices=list(TASKS))
     de.add_argument("--seed", type=int, default=0)
