@@ -10,7 +10,7 @@ CATEGORIES = ("mug", "bowl", "bottle", "rack", "container")
 
 
 def _train(args: argparse.Namespace) -> int:
-    from rndf_descriptor.training import TrainConfig, train
+    from rndf_descriptor.training import TrainConfig, export, train
     from rndf_descriptor.weights import WEIGHTS_DIR
 
     cfg = TrainConfig(
@@ -24,7 +24,7 @@ def _train(args: argparse.Namespace) -> int:
         threads=args.threads,
         seed=args.seed,
     )
-    summary = train(cfg)
+    summary = export(cfg) if args.export_only else train(cfg)
     if args.plot:
         import shutil
 
@@ -80,6 +80,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     train.add_argument("--batch", type=int, default=16)
     train.add_argument("--threads", type=int, default=2)
     train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--export-only", action="store_true", help="no training: figures, plot and weights from the last checkpoint")
     train.add_argument("--plot", default=None, help="copy the loss curves PNG here, e.g. docs/results/ndf_training.png")
     train.add_argument("--save", default=None, help="save the training summary for `rndf results`")
     train.set_defaults(func=_train)
