@@ -107,6 +107,13 @@ def _offset(T: np.ndarray, world: np.ndarray) -> Pose:
     return Pose(out)
 
 
+def pick_request(start: np.ndarray, G: np.ndarray, obstacles: np.ndarray | None = None) -> PlanRequest:
+    """Above the grasp along its approach, straight in, close, straight up by LIFT_M."""
+    pre_grasp = _offset(G, -G[:3, 2] * APPROACH_M)
+    lifted = _offset(G, np.array([0.0, 0.0, LIFT_M]))
+    return PlanRequest(start, [pre_grasp, Pose(G), Pose(G), lifted], obstacles, [False, True, True, True], [0.08, 0.08, 0.0, 0.0])
+
+
 def plan_pick_and_place(
     session, start: np.ndarray, grasps: list, T_B: np.ndarray, clouds: dict, timeout: float
 ) -> tuple[PlanReply, PlanReply]:
@@ -117,14 +124,12 @@ def plan_pick_and_place(
     for g in grasps:
         G = g.pose.matrix
         place = T_B @ G
-        pre_grasp = _offset(G, -G[:3, 2] * APPROACH_M)
-        lifted = _offset(G, np.array([0.0, 0.0, LIFT_M]))
         stage = "pick"
         try:
             pick = call(
                 session,
                 keys.verb("planner", "plan"),
-                PlanRequest(start, [pre_grasp, Pose(G), Pose(G), lifted], clouds["A"], [False, True, True, True], [0.08, 0.08, 0.0, 0.0]),
+                pick_request(start, G, clouds["A"]),
                 PlanReply,
                 timeout,
             )

@@ -9,11 +9,10 @@ import numpy as np
 from tqdm import tqdm
 
 from rndf_protocol import RndfError
-from rndf_protocol.messages import GraspRequest, PlanRequest, Pose
+from rndf_protocol.messages import GraspRequest
+from rndf_sim.demo import LIFT_M, pick_request
 from rndf_sim.objects import SPLITS, make_object
 from rndf_sim.world import HOME, World
-
-LIFT_M = 0.15
 
 
 def grasp_trials(categories: list[str], trials: int, seed: int = 0) -> dict:
@@ -36,15 +35,7 @@ def grasp_trials(categories: list[str], trials: int, seed: int = 0) -> dict:
             cloud = world.object_cloud("B", world.capture(4))
             try:
                 G = grasp.propose(GraspRequest(cloud, count=3)).grasps[0].pose.matrix
-                pre, lift = G.copy(), G.copy()
-                pre[:3, 3] -= G[:3, 2] * 0.1
-                lift[:3, 3] += [0.0, 0.0, LIFT_M]
-                q, _ = world.joint_state()
-                plan = planner.plan(
-                    PlanRequest(
-                        q, [Pose(pre), Pose(G), Pose(G), Pose(lift)], linear=[False, True, True, True], gripper=[0.08, 0.08, 0.0, 0.0]
-                    )
-                )
+                plan = planner.plan(pick_request(world.joint_state()[0], G))
             except RndfError as exc:
                 results[category].append(False)
                 reasons.append(f"{category}: {exc.message}")
