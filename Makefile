@@ -2,7 +2,7 @@
 VENV := .venv
 PY := $(VENV)/bin/python
 
-.PHONY: setup demo test lint format up
+.PHONY: setup demo test lint format up results tasks
 
 setup:
 	@scripts/setup.sh
@@ -21,3 +21,16 @@ format: setup
 
 up: setup
 	$(VENV)/bin/rndf up
+
+# Regenerate every figure in docs/RESULTS.md (long: about 30 minutes on 2 cores).
+TASKS := mug_on_rack bowl_on_mug bottle_in_container
+results: setup
+	$(VENV)/bin/rndf report ndf --save docs/results/ndf.json
+	$(VENV)/bin/rndf report localize --problems 4 --save docs/results/localize.json
+	$(VENV)/bin/rndf eval-grasp --trials 10 --save docs/results/grasp.json
+	for t in $(TASKS); do $(VENV)/bin/rndf eval --task $$t --trials 10 --in-process --task-dir services/solver/rndf_solver/tasks --save docs/results/success_$$t.json || exit 1; done
+	$(VENV)/bin/rndf results
+
+# Re-teach the shipped tasks (after the NDF weights change).
+tasks: setup
+	for t in $(TASKS); do $(VENV)/bin/rndf teach --demos services/solver/rndf_solver/demos/$$t --out services/solver/rndf_solver/tasks || exit 1; done
