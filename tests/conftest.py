@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+sys.path.insert(0, str(Path(__file__).parent))  # tests_support.py, under --import-mode=importlib
+
 REPO = Path(__file__).resolve().parents[1]
 RNDF = str(Path(sys.executable).with_name("rndf"))
 

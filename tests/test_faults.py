@@ -1,0 +1,77 @@
+"""Faults against the running stack: a descriptor killed during a solve, garbage sent to every
+queryable, an oversized request."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+from tests_support import DEMOS
+
+from rndf_client import RelationClient
+from rndf_client.commands import service_status
+from rndf_protocol import DeadlineExceeded, InvalidArgument, RndfError, Unavailable, decode, keys
+from rndf_protocol.demos import load_demos
+from rndf_protocol.messages import REQUEST_TYPES, ErrorReply, HealthReply, HealthRequest
+from rndf_protocol.transport import SessionConfig, call
+
+
+@pytest.fixture(scope="module")
+def client(stack):
+    with RelationClient(SessionConfig(connect=(stack.endpoint,)), timeout=90) as c:
+        yield c
+
+
+def test_garbage_to_every_queryable_is_invalid_argument_and_services_stay_healthy(client):
+    rng = np.random.default_rng(0)
+    for verb in REQUEST_TYPES:
+        key = f"{keys.PREFIX}/{verb}"
+        for k in range(25):
+            payload = bytes(rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8)) if k % 2 else b"\x85" + bytes(k)
+            replies = list(client.session.get(key, payload=payload, timeout=10))
+            assert len(replies) == 1 and replies[0].err is not None, key
+            assert decode(replies[0].err.payload.to_bytes(), ErrorReply).code == "INVALID_ARGUMENT", key
+    for service in keys.SERVICES:
+        assert call(client.session, keys.health(service), HealthRequest(), HealthReply, timeout=10).ok
+
+
+def test_oversized_request_is_refused_with_a_clear_error(client):
+    huge = {"A": np.zeros((3_000_000, 3)), "B": np.zeros((10, 3))}
+    with pytest.raises(InvalidArgument, match="exceeds"):
+        client.solve("bowl_on_mug", huge)
+
+
+def test_descriptor_killed_during_a_solve(client):
+    _, _, demos = load_demos(DEMOS / "bowl_on_mug")
+    pcs = {"A": demos[3].cloud_A, "B": demos[3].cloud_B}
+    pid = next(int(r["instance"].split("-")[0]) for r in service_status(client.session) if r["service"] == "descriptor")
+    outcome: list = []
+
+    def solve() -> None:
+        start = time.monotonic()
+        try:
+            client.solve("bowl_on_mug", pcs, timeout=60)
+            outcome.append(("ok", time.monotonic() - start))
+        except RndfError as exc:
+            outcome.append((exc, time.monotonic() - start))
+
+    worker = threading.Thread(target=solve)
+    worker.start()
+    time.sleep(1.0)
+    os.kill(pid, signal.SIGKILL)
+    worker.join(90)
+    error, seconds = outcome[0]
+    assert isinstance(error, (Unavailable, DeadlineExceeded)), error
+    assert seconds <= 62
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        try:
+            result = client.solve("bowl_on_mug", pcs, timeout=60)
+            break
+        except Unavailable:
+            time.sleep(1.0)
+    assert result.T_B.matrix.shape == (4, 4), "the next solve must succeed once the launcher restarted the descriptor"
