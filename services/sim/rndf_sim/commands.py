@@ -118,6 +118,23 @@ def _grasp_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from rndf_sim.bench import bench
+
+    figures = bench(args.task, args.trials, args.seed, args.task_dir, args.device)
+    print(json.dumps(figures))
+    if args.save:
+        from rndf_client.results import save_record
+
+        save_record(
+            args.save,
+            f"Solve latency: default vs reference search ({args.task})",
+            figures,
+            "Same trials for both; p50/p95 of the solve (both stages) in-process on this 2-core CPU; target: default p50 <= 0.5 s, >= 100x faster than reference, success no lower.",
+        )
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from rndf_sim.demo import demo
 
@@ -167,6 +184,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     ge.add_argument("--seed", type=int, default=0)
     ge.add_argument("--save", default=None)
     ge.set_defaults(func=_grasp_eval)
+    be = sub.add_parser("bench", help="solve latency and success: default vs reference search settings")
+    be.add_argument("--task", default="bowl_on_mug", choices=list(TASKS))
+    be.add_argument("--trials", type=int, default=5)
+    be.add_argument("--seed", type=int, default=0)
+    be.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"])
+    be.add_argument("--task-dir", default="", help="taught tasks (default: the shipped ones)")
+    be.add_argument("--json", action="store_true", help="(the output is always JSON)")
+    be.add_argument("--save", default=None)
+    be.set_defaults(func=_bench)
     de = sub.add_parser("demo", help="one simulated pick-and-place episode through the services")
     de.add_argument("--task", default="mug_on_rack", choices=list(TASKS))
     de.add_argument("--seed", type=int, default=0)
