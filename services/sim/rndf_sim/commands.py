@@ -118,6 +118,23 @@ def _grasp_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _perception_eval(args: argparse.Namespace) -> int:
+    from rndf_sim.perception_eval import perception_trials
+
+    figures = perception_trials(args.trials, args.seed)
+    print(json.dumps(figures))
+    if args.save:
+        from rndf_client.results import save_record
+
+        save_record(
+            args.save,
+            "Perception against ground-truth masks",
+            figures,
+            "Points of the returned A/B clouds within 6 mm (+3x noise) of the masked truth (precision) and truth points within that of the returned cloud (recall); table-plane margin excluded; unseen instances of the three tasks' pairs.",
+        )
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from rndf_sim.bench import bench
 
@@ -184,6 +201,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     ge.add_argument("--seed", type=int, default=0)
     ge.add_argument("--save", default=None)
     ge.set_defaults(func=_grasp_eval)
+    pe = sub.add_parser("eval-perception", help="perception precision/recall against ground-truth masks")
+    pe.add_argument("--trials", type=int, default=9)
+    pe.add_argument("--seed", type=int, default=0)
+    pe.add_argument("--save", default=None)
+    pe.set_defaults(func=_perception_eval)
     be = sub.add_parser("bench", help="solve latency and success: default vs reference search settings")
     be.add_argument("--task", default="bowl_on_mug", choices=list(TASKS))
     be.add_argument("--trials", type=int, default=5)
