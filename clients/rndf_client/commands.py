@@ -73,6 +73,25 @@ def _status(args: argparse.Namespace) -> int:
     return 0 if rows else 1
 
 
+def _soak(args: argparse.Namespace) -> int:
+    from rndf_client.soak import soak
+    from rndf_protocol.demos import load_demos
+
+    _, _, demos = load_demos(args.demos)
+    clouds = {"A": demos[0].cloud_A, "B": demos[0].cloud_B}
+    connect = args.connect or SessionConfig.from_env().connect[0]
+    figures = soak(connect, args.task, clouds, args.clients, args.solves, args.malformed, args.deadline)
+    print(json.dumps(figures))
+    if args.save:
+        from rndf_client.results import save_record
+
+        save_record(
+            args.save, "Soak: concurrent clients and malformed payloads", figures, "Against a local stack (`rndf up`), loopback only."
+        )
+    bad = figures["solves"]["mixed_up"] or figures["malformed"]["not_invalid_argument"] or not all(figures["healthy_after"].values())
+    return 1 if bad else 0
+
+
 def _results(args: argparse.Namespace) -> int:
     from rndf_client.results import write_results
 
@@ -91,6 +110,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--connect", default=None, help="router endpoint, e.g. tcp/127.0.0.1:7447")
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=_status)
+    so = sub.add_parser("soak", help="concurrent clients and malformed payloads against a running stack")
+    so.add_argument("--connect", default=None)
+    so.add_argument("--task", default="bowl_on_mug")
+    so.add_argument("--demos", default="services/solver/rndf_solver/demos/bowl_on_mug", help="clouds to solve on (a demo directory)")
+    so.add_argument("--clients", type=int, default=8)
+    so.add_argument("--solves", type=int, default=50)
+    so.add_argument("--malformed", type=int, default=1000)
+    so.add_argument("--deadline", type=float, default=3600.0, help="stop the load after this many seconds")
+    so.add_argument("--json", action="store_true", help="(the output is always JSON)")
+    so.add_argument("--save", default=None)
+    so.set_defaults(func=_soak)
     res = sub.add_parser("results", help="regenerate docs/RESULTS.md from the saved benchmark records")
     res.add_argument("--dir", default="docs/results")
     res.add_argument("--out", default="docs/RESULTS.md")
