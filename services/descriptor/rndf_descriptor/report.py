@@ -171,7 +171,10 @@ def localize_benchmark(category: str = "mug", problems: int = 6, seed: int = 0, 
     out: dict[str, dict] = {name: {"seconds": [], "errors_mm": []} for name in configs}
     for k in range(problems):
         src, dst = make_object(category, int(ids[2 * k])), make_object(category, int(ids[2 * k + 1]))
-        src_cloud = render_cloud(src.mesh, rng, 4, False)
+        src_mesh = src.mesh.copy()
+        src_centre = src_mesh.bounds.mean(0)
+        src_mesh.apply_translation(-src_centre)
+        src_cloud = render_cloud(src_mesh, rng, 4, False) + src_centre
         query = src.keypoints[kp] + rng.normal(0, 0.015, (500, 3))
         model, _, desc, _ = core.latent(category, src_cloud, query)
         T = np.eye(4)
@@ -179,7 +182,9 @@ def localize_benchmark(category: str = "mug", problems: int = 6, seed: int = 0, 
         T[:3, 3] = rng.uniform(-0.3, 0.3, 3)
         mesh = dst.mesh.copy()
         mesh.apply_transform(T)
-        dst_cloud = render_cloud(mesh, rng, 4, False)
+        centre = mesh.bounds.mean(0)  # the raycaster's cameras look at the origin
+        mesh.apply_translation(-centre)
+        dst_cloud = render_cloud(mesh, rng, 4, False) + centre
         _, dst_latent, _, _ = core.latent(category, dst_cloud)
         truth = T[:3, :3] @ dst.keypoints[kp] + T[:3, 3]
         for name, cfg in configs.items():

@@ -213,14 +213,26 @@ def train(cfg: TrainConfig) -> dict:
             )
             _plot(history, cfg.run_dir / "loss.png")
     bar.close()
-    figures = evaluate_sdf(model, test_set, samples=512)
-    history.append({"step": step, **figures})
     _save_checkpoint(
         ckpt_path,
         {"model": model.state_dict(), "optim": opt.state_dict(), "step": step, "history": history, "elapsed_s": time.time() - start},
     )
+    return export(cfg, model, test_set)
+
+
+def export(cfg: TrainConfig, model: NDF | None = None, test_set: CloudSet | None = None) -> dict:
+    """Final figures on 512 test clouds, the loss plot, and the safetensors weights, from the
+    run's last checkpoint (`rndf train ndf --export-only` does just this)."""
+    state = torch.load(cfg.run_dir / "checkpoint.pt", weights_only=False)
+    if model is None:
+        model = NDF(cfg.model)
+        model.load_state_dict(state["model"])
+    model.eval()
+    test_set = test_set or CloudSet(cfg.data_dir, "test", cfg.categories)
+    figures = evaluate_sdf(model, test_set, samples=512)
+    history = [h for h in state["history"] if h["step"] < state["step"] or "loss" in h] + [{"step": state["step"], **figures}]
     _plot(history, cfg.run_dir / "loss.png")
-    summary = {"step": step, "minutes": (time.time() - start) / 60, "categories": list(cfg.categories), **figures}
+    summary = {"step": state["step"], "minutes": round(state["elapsed_s"] / 60, 1), "categories": list(cfg.categories), **figures}
     if cfg.out is not None:
         save_weights(model, cfg.out, {"training": summary, "train_config": {k: str(v) for k, v in asdict(cfg).items() if k != "model"}})
     print(json.dumps(summary), flush=True)
