@@ -12,7 +12,7 @@ import psutil
 import pytest
 
 from rndf_client.commands import service_status
-from rndf_protocol import InvalidArgument, Unimplemented, keys
+from rndf_protocol import InvalidArgument, keys
 from rndf_protocol.messages import EncodeReply, EncodeRequest, ExecuteReply, ExecuteRequest, Trajectory
 from rndf_protocol.transport import SessionConfig, call, open_session
 
@@ -30,15 +30,10 @@ def test_every_service_is_live_and_healthy(session):
     assert all(r["ok"] and r["version"] for r in rows), rows
 
 
-def test_verbs_not_landed_answer_a_clear_error(session):
-    with pytest.raises(Unimplemented, match="issue #7"):
-        call(
-            session,
-            keys.verb("planner", "execute"),
-            ExecuteRequest(Trajectory(np.zeros(1), np.zeros((1, 7)), np.zeros(1))),
-            ExecuteReply,
-            timeout=10,
-        )
+def test_execute_refuses_a_trajectory_beyond_the_joint_limits(session):
+    bad = Trajectory(np.array([0.0, 1.0]), np.full((2, 7), 4.0), np.full(2, 0.08))
+    with pytest.raises(InvalidArgument, match="joint limits"):
+        call(session, keys.verb("planner", "execute"), ExecuteRequest(bad), ExecuteReply, timeout=10)
 
 
 def test_bad_input_is_invalid_argument_over_the_wire(session):
