@@ -8,6 +8,15 @@ import time
 from pathlib import Path
 
 
+def _emit(figures: dict, save: str | None, title: str, notes: str) -> None:
+    """Print the figures; with --save, also keep them as a record for `rndf results`."""
+    print(json.dumps(figures))
+    if save:
+        from rndf_client.results import save_record
+
+        save_record(save, title, figures, notes)
+
+
 def _dataset(args: argparse.Namespace) -> int:
     from rndf_sim.dataset import DatasetSpec, generate
 
@@ -30,13 +39,7 @@ def _dataset(args: argparse.Namespace) -> int:
         "samples_per_minute": round(args.samples / max(minutes, 1e-9)),
         "workers": args.workers,
     }
-    print(json.dumps(figures))
-    if args.save:
-        from rndf_client.results import save_record
-
-        save_record(
-            args.save, f"NDF dataset generation ({args.category})", figures, "Fresh shards only (finished shards are skipped); 2-core CPU."
-        )
+    _emit(figures, args.save, f"NDF dataset generation ({args.category})", "Fresh shards only (finished shards are skipped); 2-core CPU.")
     return 0
 
 
@@ -105,16 +108,12 @@ def _grasp_eval(args: argparse.Namespace) -> int:
     from rndf_sim.grasp_eval import grasp_trials
 
     figures = grasp_trials(args.categories, args.trials, args.seed)
-    print(json.dumps(figures))
-    if args.save:
-        from rndf_client.results import save_record
-
-        save_record(
-            args.save,
-            "Grasp success in simulation",
-            figures,
-            "Unseen instances upright; antipodal grasp on the rendered cloud, planned pick (pre-grasp, straight approach, close, lift 15 cm); success: the object rises with the hand.",
-        )
+    _emit(
+        figures,
+        args.save,
+        "Grasp success in simulation",
+        "Unseen instances upright; antipodal grasp on the rendered cloud, planned pick (pre-grasp, straight approach, close, lift 15 cm); success: the object rises with the hand.",
+    )
     return 0
 
 
@@ -122,16 +121,12 @@ def _perception_eval(args: argparse.Namespace) -> int:
     from rndf_sim.perception_eval import perception_trials
 
     figures = perception_trials(args.trials, args.seed)
-    print(json.dumps(figures))
-    if args.save:
-        from rndf_client.results import save_record
-
-        save_record(
-            args.save,
-            "Perception against ground-truth masks",
-            figures,
-            "Points of the returned A/B clouds within 6 mm (+3x noise) of the masked truth (precision) and truth points within that of the returned cloud (recall); table-plane margin excluded; unseen instances of the three tasks' pairs.",
-        )
+    _emit(
+        figures,
+        args.save,
+        "Perception against ground-truth masks",
+        "Points of the returned A/B clouds within 6 mm (+3x noise) of the masked truth (precision) and truth points within that of the returned cloud (recall); table-plane margin excluded; unseen instances of the three tasks' pairs.",
+    )
     return 0
 
 
@@ -139,16 +134,12 @@ def _bench(args: argparse.Namespace) -> int:
     from rndf_sim.bench import bench
 
     figures = bench(args.task, args.trials, args.seed, args.task_dir, args.device)
-    print(json.dumps(figures))
-    if args.save:
-        from rndf_client.results import save_record
-
-        save_record(
-            args.save,
-            f"Solve latency: default vs reference search ({args.task})",
-            figures,
-            "Same trials for both; p50/p95 of the solve (both stages) in-process on this 2-core CPU; target: default p50 <= 0.5 s, >= 100x faster than reference, success no lower.",
-        )
+    _emit(
+        figures,
+        args.save,
+        f"Solve latency: default vs reference search ({args.task})",
+        "Same trials for both; p50/p95 of the solve (both stages) in-process on this 2-core CPU; target: default p50 <= 0.5 s, >= 100x faster than reference, success no lower.",
+    )
     return 0
 
 
