@@ -16,7 +16,7 @@ from rndf_descriptor.batching import Batcher
 from rndf_descriptor.density import normalize_density
 from rndf_descriptor.localize import LocalizeConfig, localize
 from rndf_descriptor.model import NDF, Latent
-from rndf_descriptor.weights import WEIGHTS_DIR, load_weights
+from rndf_descriptor.weights import load_category_models
 from rndf_protocol.errors import InvalidArgument, Unavailable
 from rndf_protocol.messages import DescriptorsReply, DescriptorsRequest, EncodeReply, EncodeRequest, LocalizeReply, LocalizeRequest
 
@@ -43,12 +43,7 @@ class DescriptorCore:
         self.batcher = Batcher()
         self.points = points
         self.min_points = min_points
-        files = [Path(weights)] if weights else sorted(WEIGHTS_DIR.glob("*.safetensors"))
-        self.models: dict[str, tuple[NDF, str]] = {}
-        for f in files:
-            model, meta = load_weights(f, self.device)
-            for category in meta["info"].get("training", {}).get("categories", []):
-                self.models.setdefault(category, (model, meta["version"]))
+        self.models: dict[str, tuple[NDF, str]] = load_category_models(weights, self.device)
 
     @property
     def categories(self) -> list[str]:

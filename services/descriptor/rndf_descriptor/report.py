@@ -21,7 +21,7 @@ from scipy.spatial.transform import Rotation
 from rndf_descriptor.density import DEFAULT_POINTS, normalize_density
 from rndf_descriptor.model import NDF
 from rndf_descriptor.training import CloudSet, evaluate_sdf
-from rndf_descriptor.weights import WEIGHTS_DIR, load_weights
+from rndf_descriptor.weights import WEIGHTS_DIR, load_category_models
 
 # which stored keypoint each category transfers; pegs are interchangeable, so the nearest peg
 # tip of the target counts (a rack with three pegs has three right answers)
@@ -38,12 +38,7 @@ REAL_KEYPOINT = {"mug": "rim_centre", "bowl": "rim_centre", "bottle": "cap_centr
 
 
 def _models(weights: Path | None) -> dict[str, tuple[NDF, str]]:
-    files = [weights] if weights else sorted(WEIGHTS_DIR.glob("*.safetensors"))
-    out: dict[str, tuple[NDF, str]] = {}
-    for f in files:
-        model, meta = load_weights(f)
-        for c in meta["info"].get("training", {}).get("categories", []):
-            out.setdefault(c, (model, meta["version"]))
+    out = load_category_models(weights or "")
     if not out:
         raise FileNotFoundError(f"no NDF weights in {WEIGHTS_DIR}: train them with `rndf train ndf`")
     return out

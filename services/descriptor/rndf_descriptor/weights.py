@@ -41,3 +41,15 @@ def load_weights(path: Path, device: str | torch.device = "cpu") -> tuple[NDF, d
     model.to(device).eval()
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
     return model, {"version": f"{path.stem}@{digest}", "info": json.loads(meta.get("info", "{}"))}
+
+
+def load_category_models(weights: str | Path = "", device: str | torch.device = "cpu") -> dict[str, tuple[NDF, str]]:
+    """category -> (model, version) from one weights file, or from every shipped file (a shared
+    model lists several categories in its metadata; the first file naming a category wins)."""
+    files = [Path(weights)] if weights else sorted(WEIGHTS_DIR.glob("*.safetensors"))
+    models: dict[str, tuple[NDF, str]] = {}
+    for f in files:
+        model, meta = load_weights(f, device)
+        for category in meta["info"].get("training", {}).get("categories", []):
+            models.setdefault(category, (model, meta["version"]))
+    return models

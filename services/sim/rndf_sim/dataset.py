@@ -125,21 +125,26 @@ def _sources(spec: DatasetSpec) -> list:
     if spec.procedural:
         sources += [("procedural", i) for i in SPLITS[spec.split]]
     if spec.mesh_dir is not None:
-        sources += [("mesh", i) for i in range(len(load_mesh_directory(spec.mesh_dir, spec.category)))]
+        sources += [("mesh", i) for i in range(len(_user_meshes(spec)))]
     return sources
 
 
 _MESH_CACHE: dict[str, list] = {}
 
 
+def _user_meshes(spec: DatasetSpec) -> list[ObjectInstance]:
+    """The user's meshes, loaded and repaired once per worker process (repair is slow)."""
+    key = str(spec.mesh_dir)
+    if key not in _MESH_CACHE:
+        _MESH_CACHE[key] = load_mesh_directory(spec.mesh_dir, spec.category)
+    return _MESH_CACHE[key]
+
+
 def _instance(spec: DatasetSpec, source: tuple[str, int]) -> ObjectInstance:
     kind, index = source
     if kind == "procedural":
         return make_object(spec.category, index)
-    key = str(spec.mesh_dir)
-    if key not in _MESH_CACHE:
-        _MESH_CACHE[key] = load_mesh_directory(spec.mesh_dir, spec.category)
-    return _MESH_CACHE[key][index]
+    return _user_meshes(spec)[index]
 
 
 def _write_shard(args: tuple[DatasetSpec, int, int]) -> str:
