@@ -18,6 +18,7 @@ def _train(args: argparse.Namespace) -> int:
         data_dir=Path(args.data),
         run_dir=Path(args.run_dir) / args.name,
         out=Path(args.out) if args.out else WEIGHTS_DIR / f"ndf_{args.name}.safetensors",
+        init=Path(args.init) if args.init else None,
         max_steps=args.steps,
         max_minutes=args.minutes,
         batch=args.batch,
@@ -75,6 +76,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     train.add_argument("--data", default="data/ndf")
     train.add_argument("--run-dir", default="runs/ndf")
     train.add_argument("--out", default=None)
+    train.add_argument("--init", default=None, help="start from these weights (fine-tune), e.g. the shared model's")
     train.add_argument("--steps", type=int, default=12000)
     train.add_argument("--minutes", type=float, default=120.0)
     train.add_argument("--batch", type=int, default=16)

@@ -32,6 +32,7 @@ class TrainConfig:
     data_dir: Path = Path("data/ndf")
     run_dir: Path = Path("runs/ndf/shared")
     out: Path | None = None
+    init: Path | None = None  # weights to start from when there is no checkpoint (fine-tuning)
     batch: int = 16
     queries: int = 512
     lr: float = 5e-4
@@ -176,6 +177,14 @@ def train(cfg: TrainConfig) -> dict:
         opt.load_state_dict(state["optim"])
         step, history, elapsed = state["step"], state["history"], state["elapsed_s"]
         print(f"resumed from step {step} ({elapsed / 60:.1f} min trained)", flush=True)
+    elif cfg.init is not None:
+        from rndf_descriptor.weights import load_weights
+
+        start_model, meta = load_weights(cfg.init)
+        if start_model.cfg != cfg.model:
+            raise ValueError(f"init: {cfg.init} has model config {start_model.cfg}, this run needs {cfg.model}")
+        model.load_state_dict(start_model.state_dict())
+        print(f"fine-tuning from {meta['version']}", flush=True)
     rng = np.random.default_rng([cfg.seed, step])
     # cosine decay over the planned steps keeps late steps from undoing early progress
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.1 + 0.9 * 0.5 * (1 + np.cos(np.pi * min(1.0, (s + step) / cfg.max_steps))))

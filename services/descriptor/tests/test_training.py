@@ -64,3 +64,19 @@ def test_exported_weights_reproduce_the_model(data, tmp_path):
     pts = torch.from_numpy(np.random.default_rng(0).normal(0, 0.05, (1, 64, 3)).astype(np.float32))
     with torch.no_grad():
         assert model(pts, pts).shape == (1, 64)
+
+
+def test_fine_tuning_starts_from_the_given_weights(data, tmp_path):
+    import dataclasses
+
+    train(_cfg(data, tmp_path / "base", 10))
+    base, _ = load_weights(tmp_path / "base" / "ndf.safetensors")
+    tuned_cfg = dataclasses.replace(_cfg(data, tmp_path / "tuned", 1), init=tmp_path / "base" / "ndf.safetensors", lr=1e-9)
+    train(tuned_cfg)
+    tuned, meta = load_weights(tmp_path / "tuned" / "ndf.safetensors")
+    assert meta["info"]["train_config"]["init"].endswith("ndf.safetensors")
+    for k, v in base.state_dict().items():  # one step at a vanishing rate: still the base model
+        torch.testing.assert_close(tuned.state_dict()[k], v, atol=1e-6, rtol=0)
+    wrong = dataclasses.replace(tuned_cfg, run_dir=tmp_path / "wrong", model=dataclasses.replace(SMALL, latent=8))
+    with pytest.raises(ValueError, match="init"):
+        train(wrong)

@@ -68,12 +68,12 @@ def judge(world: World, task: str, settle_s: float = 2.0) -> tuple[bool, str, di
     T_B = world.pose("B")
     checks = {"contact": len(contacts) > 0}
     if rel.needs_upright:
-        checks["upright"] = _tilt_deg(T_B) < UPRIGHT_TOL_DEG
-    checks["not_fallen"] = T_B[2, 3] > 0.3  # B did not drop to the floor
+        checks["upright"] = bool(_tilt_deg(T_B) < UPRIGHT_TOL_DEG)
+    checks["not_fallen"] = bool(T_B[2, 3] > 0.3)  # B did not drop to the floor
     deepest = -min((c[8] for c in contacts), default=0.0)  # contact distance < 0: penetration
     # the flip test applies to resting relations; a mug hanging on a peg is rightly caught by its
     # handle when the pair is turned over, so hanging relies on the penetration depth alone
-    checks["no_interpenetration"] = deepest < MAX_PENETRATION_M and (not rel.needs_upright or flip_test(world))
+    checks["no_interpenetration"] = bool(deepest < MAX_PENETRATION_M and (not rel.needs_upright or flip_test(world)))
     failed = [k for k, ok in checks.items() if not ok]
     return not failed, ("ok" if not failed else "failed: " + ", ".join(failed)), checks
 

@@ -1,0 +1,66 @@
+"""The paper's success check and the evaluation loop: a relation built from the objects'
+metadata passes, a B left where it started fails, and `rndf eval --json` output is JSON."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from rndf_protocol import InvalidArgument
+from rndf_protocol.messages import Pose, SolveReply, SolveRequest
+from rndf_sim.demos import A_XY, B_XY
+from rndf_sim.evaluate import run_trials
+from rndf_sim.objects import SPLITS, make_object
+from rndf_sim.relations import RELATIONS, final_pose_B, judge, relation
+from rndf_sim.world import World
+
+
+@pytest.fixture(scope="module")
+def world():
+    w = World()
+    yield w
+    w.close()
+
+
+@pytest.mark.parametrize("task", sorted(RELATIONS))
+def test_judge_accepts_the_relation_and_rejects_a_miss(world, task):
+    rel = relation(task)
+    rng = np.random.default_rng(0)
+    A = make_object(rel.category_A, SPLITS["test"][0])
+    B = make_object(rel.category_B, SPLITS["test"][1])
+    for role in list(world.objects):
+        world.remove(role)
+    T_A = world.place_upright("A", A, rng, xy=A_XY)
+    world.remove("A")
+    world.add_object("A", A, T_A, fixed=True)
+    world.add_object("B", B, final_pose_B(task, A, T_A, B, rng))
+    ok, reason, checks = judge(world, task)
+    assert ok, (reason, checks)
+    assert all(type(v) is bool for v in checks.values())
+    world.remove("B")
+    world.place_upright("B", B, rng, xy=B_XY)
+    ok, reason, checks = judge(world, task)
+    assert not ok and not checks["contact"], reason
+
+
+def _identity(req: SolveRequest) -> SolveReply:
+    assert set(req.clouds) == {"A", "B"} and all(len(c) > 100 for c in req.clouds.values())
+    return SolveReply(Pose.identity(), [], {}, {}, "t@0", "m@0")
+
+
+def _refuse(req: SolveRequest) -> SolveReply:
+    raise InvalidArgument("clouds: degenerate")
+
+
+def test_trials_report_every_outcome_with_its_reason():
+    result = run_trials("bowl_on_mug", "upright", 2, 0, _identity)
+    assert result["success_rate"] == 0.0 and len(result["outcomes"]) == 2
+    assert all(o["reason"].startswith("failed:") and "contact" in o["reason"] for o in result["outcomes"])
+    json.dumps(result)  # what `rndf eval --json` prints
+    refused = run_trials("bowl_on_mug", "upright", 1, 0, _refuse)
+    assert refused["outcomes"][0]["reason"].startswith("solve failed") and "degenerate" in refused["outcomes"][0]["reason"]
+    assert run_trials("bowl_on_mug", "upright", 1, 0, _identity)["outcomes"][0]["B"] == result["outcomes"][0]["B"], "deterministic per seed"
+    with pytest.raises(ValueError, match="setting"):
+        run_trials("bowl_on_mug", "sideways", 1, 0, _identity)
