@@ -7,7 +7,7 @@ SERVICES: tuple[str, ...] = ("perception", "descriptor", "solver", "grasp", "pla
 
 VERBS: dict[str, tuple[str, ...]] = {
     "perception": ("segment",),
-    "descriptor": ("encode", "descriptors", "localize"),
+    "descriptor": ("encode", "descriptors", "localize", "train_energy", "refine"),
     "solver": ("solve", "teach", "tasks"),
     "grasp": ("propose",),
     "planner": ("plan", "execute"),

@@ -134,9 +134,6 @@ class LocalizeReply:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-# --- solver -------------------------------------------------------------------------------
-
-
 @dataclass
 class Demo:
     """One demonstration: clouds in their final relation, and the transform that put B there."""
@@ -145,6 +142,62 @@ class Demo:
     cloud_B: np.ndarray = field(metadata=array(None, 3))  # B in its *start* pose
     T_B: Pose = field(default_factory=Pose.identity)  # start -> final pose of B
     keypoint: np.ndarray | None = field(default=None, metadata=array(3))  # x_AB, on one demo
+
+
+@dataclass
+class EnergyTrainRequest:
+    """Fit a task's pair energy (EBM) from its demos: B's pose relative to A scored from both
+    objects' descriptors, trained by unrolled descent from perturbed demo poses."""
+
+    category_A: str
+    category_B: str
+    demos: list[Demo]
+    steps: int = 0  # 0: the service's default
+    seed: int = 0
+
+
+@dataclass
+class EnergyTrainReply:
+    parameters: np.ndarray = field(metadata=array(None))  # the energy's weights, flattened
+    hidden: int = 0
+    figures: dict[str, float] = field(default_factory=dict)
+    model_version: str = ""
+
+
+@dataclass
+class EnergyTerm:
+    """One A that B's pose is judged against: a learned energy (parameters from an
+    EnergyTrainReply), or, with no parameters, only the collision term against this A."""
+
+    category: str
+    points: np.ndarray = field(metadata=array(None, 3))
+    parameters: np.ndarray | None = field(default=None, metadata=array(None))
+    hidden: int = 0
+    weight: float = 1.0
+
+
+@dataclass
+class RefineRequest:
+    """Refine candidate poses of B (start -> final, 4x4) by descent on the summed energy of the
+    terms plus `collision_weight` x the depth of B's points inside each A."""
+
+    category: str  # B's
+    points: np.ndarray = field(metadata=array(None, 3))  # B's cloud in its start pose
+    poses: np.ndarray = field(default_factory=lambda: np.eye(4)[None], metadata=array(None, 4, 4))
+    terms: list[EnergyTerm] = field(default_factory=list)
+    collision_weight: float = 0.0
+    steps: int = 0  # 0: the service's default
+
+
+@dataclass
+class RefineReply:
+    poses: np.ndarray = field(metadata=array(None, 4, 4))  # lowest energy first
+    energies: np.ndarray = field(metadata=array(None))
+    model_version: str = ""
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+# --- solver -------------------------------------------------------------------------------
 
 
 @dataclass
@@ -352,6 +405,8 @@ REQUEST_TYPES: dict[str, type] = {
     "descriptor/encode": EncodeRequest,
     "descriptor/descriptors": DescriptorsRequest,
     "descriptor/localize": LocalizeRequest,
+    "descriptor/train_energy": EnergyTrainRequest,
+    "descriptor/refine": RefineRequest,
     "solver/solve": SolveRequest,
     "solver/teach": TeachRequest,
     "solver/tasks": TasksRequest,

@@ -6,6 +6,7 @@ Every cloud is density-normalised exactly as in training before it is encoded.
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -14,11 +15,32 @@ import torch
 
 from rndf_descriptor.batching import Batcher
 from rndf_descriptor.density import normalize_density
+from rndf_descriptor.energy import EnergyConfig, PairEnergy, Term, refine, train_energy
 from rndf_descriptor.localize import LocalizeConfig, localize
 from rndf_descriptor.model import NDF, Latent
 from rndf_descriptor.weights import load_category_models
 from rndf_protocol.errors import InvalidArgument, Unavailable
-from rndf_protocol.messages import DescriptorsReply, DescriptorsRequest, EncodeReply, EncodeRequest, LocalizeReply, LocalizeRequest
+from rndf_protocol.messages import (
+    DescriptorsReply,
+    DescriptorsRequest,
+    EncodeReply,
+    EncodeRequest,
+    EnergyTrainReply,
+    EnergyTrainRequest,
+    LocalizeReply,
+    LocalizeRequest,
+    RefineReply,
+    RefineRequest,
+)
+
+
+def _apply(T: np.ndarray, X: np.ndarray) -> np.ndarray:
+    return X @ T[:3, :3].T + T[:3, 3]
+
+
+def pair_version(version_A: str, version_B: str) -> str:
+    """The model version a two-object result depends on (one name when A and B share a model)."""
+    return version_A if version_A == version_B else f"{version_A}+{version_B}"
 
 
 def resolve_device(name: str) -> torch.device:
@@ -37,9 +59,11 @@ class DescriptorCore:
         points: int = 256,
         min_points: int = 32,
         search: LocalizeConfig = LocalizeConfig(),
+        energy: EnergyConfig = EnergyConfig(),
     ) -> None:
         self.device = resolve_device(device)
         self.search = search
+        self.energy = energy
         self.batcher = Batcher()
         self.points = points
         self.min_points = min_points
@@ -56,19 +80,23 @@ class DescriptorCore:
             raise InvalidArgument(f"category: unknown {category!r}; this service knows {', '.join(self.categories)}")
         return self.models[category]
 
-    def prepare(self, points: np.ndarray) -> torch.Tensor:
-        """Validate and density-normalise one cloud -> (1, P, 3) tensor on the device."""
+    def check(self, points: np.ndarray, name: str = "points") -> np.ndarray:
+        """One object's cloud, validated: (N, 3), enough points, finite, metre-sized."""
         points = np.asarray(points)
         if points.ndim != 2 or points.shape[1] != 3:
-            raise InvalidArgument(f"points: expected shape (N, 3), got {points.shape}")
+            raise InvalidArgument(f"{name}: expected shape (N, 3), got {points.shape}")
         if len(points) < self.min_points:
-            raise InvalidArgument(f"points: {len(points)} points, at least {self.min_points} are needed")
+            raise InvalidArgument(f"{name}: {len(points)} points, at least {self.min_points} are needed")
         if not np.isfinite(points).all():
-            raise InvalidArgument("points: contains NaN or infinite values")
+            raise InvalidArgument(f"{name}: contains NaN or infinite values")
         extent = float(np.ptp(points, axis=0).max())
         if extent < 1e-3 or extent > 2.0:
-            raise InvalidArgument(f"points: the cloud spans {extent:.4f} m; expected one object in metres (1 mm - 2 m)")
-        return torch.from_numpy(normalize_density(points, self.points))[None].to(self.device)
+            raise InvalidArgument(f"{name}: the cloud spans {extent:.4f} m; expected one object in metres (1 mm - 2 m)")
+        return points
+
+    def prepare(self, points: np.ndarray) -> torch.Tensor:
+        """Validate and density-normalise one cloud -> (1, P, 3) tensor on the device."""
+        return torch.from_numpy(normalize_density(self.check(points), self.points))[None].to(self.device)
 
     def latent(self, category: str, points: np.ndarray, queries: np.ndarray | None = None) -> tuple[NDF, Latent, torch.Tensor | None, str]:
         """Encode (and describe `queries`), batched with concurrent callers."""
@@ -111,3 +139,55 @@ class DescriptorCore:
             req.reference.matrix if req.reference else None,
         )
         return LocalizeReply(result.poses, result.losses, version, {**result.timings, "steps": float(result.steps_run)})
+
+    def train_energy(self, req: EnergyTrainRequest) -> EnergyTrainReply:
+        if not req.demos:
+            raise InvalidArgument("demos: at least one demonstration is needed")
+        if req.steps < 0:
+            raise InvalidArgument(f"steps: must be >= 0, got {req.steps}")
+        model_A, version_A = self.model(req.category_A)
+        model_B, version_B = self.model(req.category_B)
+        pairs = [
+            (self.check(d.cloud_A, f"demos[{i}].cloud_A"), _apply(d.T_B.matrix, self.check(d.cloud_B, f"demos[{i}].cloud_B")))
+            for i, d in enumerate(req.demos)
+        ]
+        cfg = replace(self.energy, seed=req.seed, **({"train_steps": req.steps} if req.steps else {}))
+        energy, figures = train_energy(model_A, model_B, pairs, cfg, self.points)
+        return EnergyTrainReply(energy.flat(), cfg.hidden, figures, pair_version(version_A, version_B))
+
+    def refine(self, req: RefineRequest) -> RefineReply:
+        started = time.perf_counter()
+        if not req.terms:
+            raise InvalidArgument("terms: at least one A to refine against is needed")
+        if len(req.poses) == 0:
+            raise InvalidArgument("poses: at least one candidate pose is needed")
+        if req.steps < 0 or req.collision_weight < 0:
+            raise InvalidArgument("steps and collision_weight: must be >= 0")
+        model_B, version_B = self.model(req.category)
+        points_B = self.check(req.points)
+        with torch.no_grad():
+            latent_B = model_B.encode(self.prepare(points_B))
+        terms, versions = [], []
+        for i, term in enumerate(req.terms):
+            model_A, version_A = self.model(term.category)
+            with torch.no_grad():
+                latent = model_A.encode(self.prepare(self.check(term.points, f"terms[{i}].points")))
+            energy = None
+            if term.parameters is not None and len(term.parameters):
+                try:
+                    energy = PairEnergy.from_flat(model_A.cfg.descriptor_dim, term.hidden, term.parameters, self.device)
+                except ValueError as exc:
+                    raise InvalidArgument(f"terms[{i}].{exc}") from None
+            terms.append(Term(model_A, latent, energy, None, term.weight))
+            versions.append(pair_version(version_A, version_B))
+        poses, energies = refine(
+            terms,
+            model_B,
+            latent_B,
+            points_B,
+            np.asarray(req.poses, np.float64),
+            req.collision_weight,
+            req.steps or self.energy.refine_steps,
+            self.energy.points,
+        )
+        return RefineReply(poses, energies, ",".join(dict.fromkeys(versions)), {"refine_s": time.perf_counter() - started})

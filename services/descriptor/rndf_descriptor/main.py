@@ -10,7 +10,7 @@ from rndf_descriptor import __version__
 from rndf_descriptor.config import DescriptorConfig
 from rndf_descriptor.core import DescriptorCore
 from rndf_protocol.config import load_service_config
-from rndf_protocol.messages import DescriptorsRequest, EncodeRequest, LocalizeRequest
+from rndf_protocol.messages import DescriptorsRequest, EncodeRequest, EnergyTrainRequest, LocalizeRequest, RefineRequest
 from rndf_protocol.transport import run_service
 
 
@@ -22,6 +22,8 @@ def main(argv: list[str] | None = None) -> None:
         "encode": (EncodeRequest, core.encode),
         "descriptors": (DescriptorsRequest, core.descriptors),
         "localize": (LocalizeRequest, core.localize),
+        "train_energy": (EnergyTrainRequest, core.train_energy),
+        "refine": (RefineRequest, core.refine),
     }
     details = {"device": str(core.device), "categories": ",".join(core.categories)}
     run_service("descriptor", __version__, verbs, workers=cfg.workers, details=lambda: details)

@@ -6,7 +6,16 @@ from __future__ import annotations
 from typing import Protocol
 
 from rndf_protocol import keys
-from rndf_protocol.messages import DescriptorsReply, DescriptorsRequest, LocalizeReply, LocalizeRequest
+from rndf_protocol.messages import (
+    DescriptorsReply,
+    DescriptorsRequest,
+    EnergyTrainReply,
+    EnergyTrainRequest,
+    LocalizeReply,
+    LocalizeRequest,
+    RefineReply,
+    RefineRequest,
+)
 from rndf_protocol.transport import call
 
 
@@ -15,14 +24,25 @@ class DescriptorBackend(Protocol):
 
     def localize(self, req: LocalizeRequest) -> LocalizeReply: ...
 
+    def train_energy(self, req: EnergyTrainRequest) -> EnergyTrainReply: ...
+
+    def refine(self, req: RefineRequest) -> RefineReply: ...
+
 
 class ZenohDescriptor:
-    def __init__(self, session, timeout: float = 30.0) -> None:
+    def __init__(self, session, timeout: float = 30.0, train_timeout: float = 900.0) -> None:
         self.session = session
         self.timeout = timeout
+        self.train_timeout = train_timeout  # fitting a task's energy takes minutes on a CPU
 
     def descriptors(self, req: DescriptorsRequest) -> DescriptorsReply:
         return call(self.session, keys.verb("descriptor", "descriptors"), req, DescriptorsReply, self.timeout)
 
     def localize(self, req: LocalizeRequest) -> LocalizeReply:
         return call(self.session, keys.verb("descriptor", "localize"), req, LocalizeReply, self.timeout)
+
+    def train_energy(self, req: EnergyTrainRequest) -> EnergyTrainReply:
+        return call(self.session, keys.verb("descriptor", "train_energy"), req, EnergyTrainReply, self.train_timeout)
+
+    def refine(self, req: RefineRequest) -> RefineReply:
+        return call(self.session, keys.verb("descriptor", "refine"), req, RefineReply, self.timeout)

@@ -4,20 +4,28 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 from rndf_protocol.errors import InvalidArgument
 from rndf_protocol.messages import PlacePose, Pose, SolveReply, SolveRequest, TaskInfo, TasksReply, TasksRequest, TeachReply, TeachRequest
 from rndf_solver.backend import DescriptorBackend
-from rndf_solver.relational import TeachConfig, solve, teach
+from rndf_solver.relational import SolveConfig, TeachConfig, solve, teach
 from rndf_solver.taskfile import TaskRegistry, load_task, save_task
 
 SHIPPED_TASKS = Path(__file__).with_name("tasks")
 
 
 class SolverCore:
-    def __init__(self, backend: DescriptorBackend, task_dir: Path, publish: Callable[[PlacePose], None] | None = None) -> None:
+    def __init__(
+        self,
+        backend: DescriptorBackend,
+        task_dir: Path,
+        publish: Callable[[PlacePose], None] | None = None,
+        solve_cfg: SolveConfig = SolveConfig(),
+    ) -> None:
         self.backend = backend
+        self.solve_cfg = solve_cfg
         self.task_dir = Path(task_dir).expanduser()
         self.registry = TaskRegistry([self.task_dir, SHIPPED_TASKS])
         self.publish = publish
@@ -26,7 +34,7 @@ class SolverCore:
         task = self.registry.get(req.task)
         if req.solutions < 1:
             raise InvalidArgument(f"solutions: must be at least 1, got {req.solutions}")
-        reply = solve(task, req.clouds, self.backend, req.solutions)
+        reply = solve(task, req.clouds, self.backend, replace(self.solve_cfg, solutions=req.solutions))
         if reply.model_version != task.model_version:
             raise InvalidArgument(
                 f"task {req.task!r} was taught with {task.model_version}, the descriptor service runs {reply.model_version}: re-teach it"

@@ -5,9 +5,13 @@ descriptors in A's field and in B's field (B in its final pose), with the query 
 across demos by alternating variance minimisation: localise the set on every demo's A against
 the current mean, recompute the mean, repeat.
 
+The task's pair energy (EBM, eq. 8) is fitted by the descriptor service from the same demos.
+
 Solve (eq. 5 and 6): localise the query set on the new A (stage A), which places the query
 points in the world; then find the pose of B whose field at those points matches B's targets
-(stage B): localising on B's start cloud gives P = T_B^-1.
+(stage B): localising on B's start cloud gives P = T_B^-1. Stage B's best candidates are then
+refined on the energy (and, optionally, a collision term keeping B's points out of A), and
+ranked by it.
 """
 
 from __future__ import annotations
@@ -18,7 +22,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from rndf_protocol.errors import InvalidArgument
-from rndf_protocol.messages import Demo, DescriptorsRequest, LocalizeRequest, Pose, Solution, SolveReply
+from rndf_protocol.messages import (
+    Demo,
+    DescriptorsRequest,
+    EnergyTerm,
+    EnergyTrainRequest,
+    LocalizeRequest,
+    Pose,
+    RefineRequest,
+    Solution,
+    SolveReply,
+)
 from rndf_solver.backend import DescriptorBackend
 from rndf_solver.taskfile import CompiledTask
 
@@ -28,11 +42,31 @@ class TeachConfig:
     query_points: int = 256
     query_spread_m: float = 0.025  # std of the Gaussian cloud of query points around x_AB
     rounds: int = 2
+    energy: bool = True  # fit the pair energy (EBM) too
+    energy_steps: int = 0  # 0: the descriptor service's default
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.query_points < 8 or self.rounds < 1 or self.query_spread_m <= 0:
-            raise ValueError("TeachConfig: query_points >= 8, rounds >= 1 and query_spread_m > 0 are required")
+        if self.query_points < 8 or self.rounds < 1 or self.query_spread_m <= 0 or self.energy_steps < 0:
+            raise ValueError("TeachConfig: query_points >= 8, rounds >= 1, query_spread_m > 0 and energy_steps >= 0 are required")
+
+
+@dataclass(frozen=True)
+class SolveConfig:
+    solutions: int = 3
+    refine: bool = True  # EBM refinement of stage B's candidates (off: the no_ebm ablation)
+    refine_candidates: int = 4
+    collision_weight: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.solutions < 1 or self.refine_candidates < 1 or self.collision_weight < 0:
+            raise ValueError("SolveConfig: solutions >= 1, refine_candidates >= 1 and collision_weight >= 0 are required")
+
+
+def pair_version(version_A: str, version_B: str) -> str:
+    """The model version a task depends on (one name when A and B share a model)."""
+    return version_A if version_A == version_B else f"{version_A}+{version_B}"
 
 
 def _apply(T: np.ndarray, X: np.ndarray) -> np.ndarray:
@@ -66,30 +100,51 @@ def teach(
         reply = backend.descriptors(DescriptorsRequest(category, cloud, points))
         return reply.descriptors, reply.model_version
 
-    target_A, model_version = describe(cat_A, demos[0].cloud_A, _apply(poses[0], X))
+    target_A, version_A = describe(cat_A, demos[0].cloud_A, _apply(poses[0], X))
     for _ in range(cfg.rounds):
         for i in range(1, len(demos)):
             reply = backend.localize(LocalizeRequest(cat_A, demos[i].cloud_A, X, target_A, seed=cfg.seed + i))
             poses[i] = reply.poses[0]
         target_A = np.mean([describe(cat_A, d.cloud_A, _apply(T, X))[0] for d, T in zip(demos, poses, strict=True)], axis=0)
-    target_B = np.mean([describe(cat_B, _final_B(d), _apply(T, X))[0] for d, T in zip(demos, poses, strict=True)], axis=0)
-    return CompiledTask(name, dict(categories), X, target_A, target_B, model_version, time.time(), len(demos))
+    described_B = [describe(cat_B, _final_B(d), _apply(T, X)) for d, T in zip(demos, poses, strict=True)]
+    target_B = np.mean([desc for desc, _ in described_B], axis=0)
+    task = CompiledTask(name, dict(categories), X, target_A, target_B, pair_version(version_A, described_B[0][1]), time.time(), len(demos))
+    if cfg.energy:
+        fitted = backend.train_energy(EnergyTrainRequest(cat_A, cat_B, demos, cfg.energy_steps, cfg.seed))
+        task.energy, task.energy_hidden, task.energy_figures = fitted.parameters, fitted.hidden, fitted.figures
+    return task
 
 
-def solve(task: CompiledTask, clouds: dict[str, np.ndarray], backend: DescriptorBackend, solutions: int = 3, seed: int = 0) -> SolveReply:
+def solve(task: CompiledTask, clouds: dict[str, np.ndarray], backend: DescriptorBackend, cfg: SolveConfig = SolveConfig()) -> SolveReply:
     missing = {"A", "B"} - set(clouds)
     if missing:
         raise InvalidArgument(f"clouds: missing {sorted(missing)}; give the clouds of A and B")
     timings: dict[str, float] = {}
     start = time.perf_counter()
-    stage_A = backend.localize(LocalizeRequest(task.categories["A"], clouds["A"], task.query_points, task.target_A, seed=seed))
+    stage_A = backend.localize(LocalizeRequest(task.categories["A"], clouds["A"], task.query_points, task.target_A, seed=cfg.seed))
     timings["stage_A_s"] = time.perf_counter() - start
     world_points = _apply(stage_A.poses[0], task.query_points)
     start = time.perf_counter()
-    stage_B = backend.localize(LocalizeRequest(task.categories["B"], clouds["B"], world_points, task.target_B, seed=seed + 1))
+    stage_B = backend.localize(LocalizeRequest(task.categories["B"], clouds["B"], world_points, task.target_B, seed=cfg.seed + 1))
     timings["stage_B_s"] = time.perf_counter() - start
-    ranked = [
-        Solution(Pose(np.linalg.inv(P)), float(loss)) for P, loss in zip(stage_B.poses[:solutions], stage_B.losses[:solutions], strict=True)
-    ]
+    candidates = np.linalg.inv(stage_B.poses)
     scores = {"stage_A_loss": float(stage_A.losses[0]), "stage_B_loss": float(stage_B.losses[0])}
-    return SolveReply(ranked[0].T_B, ranked, scores, timings, task.version, stage_B.model_version)
+    ranking = stage_B.losses
+    if cfg.refine and (len(task.energy) or cfg.collision_weight > 0):
+        start = time.perf_counter()
+        energy = task.energy if len(task.energy) else None
+        refined = backend.refine(
+            RefineRequest(
+                task.categories["B"],
+                clouds["B"],
+                candidates[: cfg.refine_candidates],
+                [EnergyTerm(task.categories["A"], clouds["A"], energy, task.energy_hidden)],
+                cfg.collision_weight,
+            )
+        )
+        timings["refine_s"] = time.perf_counter() - start
+        candidates, ranking = refined.poses, refined.energies
+        scores["energy"] = float(ranking[0])
+    ranked = [Solution(Pose(T), float(score)) for T, score in zip(candidates[: cfg.solutions], ranking[: cfg.solutions], strict=True)]
+    model_version = pair_version(stage_A.model_version, stage_B.model_version)
+    return SolveReply(ranked[0].T_B, ranked, scores, timings, task.version, model_version)

@@ -13,14 +13,14 @@ import json
 import os
 import time
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from rndf_protocol.errors import InvalidArgument, NotFound
 
-FORMAT = 1
+FORMAT = 2  # 2: the task carries its pair energy (EBM)
 
 
 @dataclass
@@ -33,6 +33,9 @@ class CompiledTask:
     model_version: str
     created: float = 0.0
     demos: int = 0
+    energy: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))  # flattened EBM; empty: none
+    energy_hidden: int = 0
+    energy_figures: dict[str, float] = field(default_factory=dict)
 
     @property
     def version(self) -> str:
@@ -41,9 +44,9 @@ class CompiledTask:
     @property
     def checksum(self) -> str:
         h = hashlib.sha256()
-        for arr in (self.query_points, self.target_A, self.target_B):
+        for arr in (self.query_points, self.target_A, self.target_B, self.energy):
             h.update(np.ascontiguousarray(arr, np.float32).tobytes())
-        h.update(json.dumps([self.name, self.categories, self.model_version]).encode())
+        h.update(json.dumps([self.name, self.categories, self.model_version, self.energy_hidden]).encode())
         return h.hexdigest()
 
 
@@ -56,6 +59,8 @@ def save_task(task: CompiledTask, directory: Path) -> Path:
         "model_version": task.model_version,
         "created": task.created or time.time(),
         "demos": task.demos,
+        "energy_hidden": task.energy_hidden,
+        "energy_figures": task.energy_figures,
         "sha256": task.checksum,
     }
     buf = io.BytesIO()
@@ -64,6 +69,7 @@ def save_task(task: CompiledTask, directory: Path) -> Path:
         query_points=task.query_points.astype(np.float32),
         target_A=task.target_A.astype(np.float32),
         target_B=task.target_B.astype(np.float32),
+        energy=task.energy.astype(np.float32),
         header=np.array(json.dumps(header)),
     )
     path = directory / f"{task.name}.npz"
@@ -86,6 +92,9 @@ def load_task(path: Path) -> CompiledTask:
                 header["model_version"],
                 header["created"],
                 header.get("demos", 0),
+                d["energy"],
+                header["energy_hidden"],
+                header["energy_figures"],
             )
     except (OSError, KeyError, ValueError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
         raise InvalidArgument(f"task file {path} is corrupted or not a task ({type(exc).__name__}); re-teach it") from None

@@ -29,7 +29,7 @@ def taught(descriptor, tmp_path_factory):
     task_dir = tmp_path_factory.mktemp("tasks")
     core = SolverCore(descriptor, task_dir)
     _, cats, demos = load_demos(DEMOS / "bowl_on_mug")
-    core.teach(TeachRequest("bowl_small", cats, demos[:3]), TeachConfig(query_points=128, rounds=1))
+    core.teach(TeachRequest("bowl_small", cats, demos[:3]), TeachConfig(query_points=128, rounds=1, energy_steps=20))
     return core, demos
 
 
@@ -61,7 +61,7 @@ def test_solve_on_a_taught_demo_reproduces_its_motion(taught):
     assert reply.request_id == "r1" and len(reply.solutions) == 3
     assert reply.solutions[0].score <= reply.solutions[-1].score
     np.testing.assert_allclose(reply.place_pose.matrix, reply.T_B.matrix)
-    assert set(reply.timings) == {"stage_A_s", "stage_B_s"}
+    assert set(reply.timings) == {"stage_A_s", "stage_B_s", "refine_s"} and "energy" in reply.scores
 
 
 def test_unknown_task_and_bad_clouds(taught):

@@ -1,0 +1,280 @@
+"""The pair energy (R-NDF eq. 8): a learned energy of B's pose relative to A, and the gradient
+refinement of B's pose on it.
+
+    E(T) = mean_i  g( f_A(T p_i | cloud A),  f_B(p_i | cloud B) )
+
+p_i are B's points (farthest-point subset), f_A is A's descriptor field where B's points land
+under the candidate pose T, f_B is B's own (pose-invariant) descriptor of each point, and g a
+small MLP. Composition sums several such terms (one per relation, each against its own A) and
+can add a collision term: the mean depth of B's points inside each A by A's own NDF SDF.
+
+Training (per task, from its demos) is by unrolled gradient descent: B's final cloud is moved
+away by a random rigid perturbation (up to 5 cm, 15 deg about B's centroid), `unroll` descent
+steps with learned step sizes are taken on E, and the loss is the Chamfer distance between the
+refined and the demonstrated cloud, so a symmetric B (a bowl turned about its axis) is not
+penalised. Clouds are augmented every step: skew (a random near-identity linear map applied to
+the pair), per-point noise, and occlusion (points behind a random plane dropped).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+from torch import Tensor, nn
+
+from rndf_descriptor.density import normalize_density
+from rndf_descriptor.localize import _skew_exp
+from rndf_descriptor.model import NDF, Latent
+
+
+@dataclass(frozen=True)
+class EnergyConfig:
+    hidden: int = 64
+    points: int = 64  # B's points the energy averages over
+    train_steps: int = 300
+    batch: int = 4
+    unroll: int = 5
+    lr: float = 2e-3
+    max_shift_m: float = 0.05
+    max_angle_deg: float = 15.0
+    noise_m: float = 0.002
+    skew: float = 0.05
+    occlusion: float = 0.3  # at most this fraction of a cloud is cut away
+    augmentations: int = 8  # augmented copies of each demo, encoded once
+    refine_steps: int = 40
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("hidden", "points", "train_steps", "batch", "unroll", "refine_steps", "augmentations"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"EnergyConfig.{name}: must be at least 1, got {getattr(self, name)}")
+
+
+class PairEnergy(nn.Module):
+    def __init__(self, descriptor_dim: int, hidden: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Linear(2 * descriptor_dim, hidden), nn.SiLU(), nn.Linear(hidden, hidden), nn.SiLU(), nn.Linear(hidden, 1)
+        )
+        # learned step sizes of the descent (rotation in rad, translation in m), as logs
+        self.log_step = nn.Parameter(torch.tensor([np.log(0.05), np.log(0.01)], dtype=torch.float32))
+
+    def forward(self, desc_A: Tensor, desc_B: Tensor) -> Tensor:
+        """desc_A (S, M, D) at B's moved points, desc_B (M, D) -> (S,) energy."""
+        pair = torch.cat([desc_A, desc_B[None].expand_as(desc_A)], -1)
+        return self.net(pair)[..., 0].mean(-1)
+
+    def flat(self) -> np.ndarray:
+        return torch.nn.utils.parameters_to_vector(self.parameters()).detach().cpu().numpy().astype(np.float32)
+
+    @classmethod
+    def from_flat(cls, descriptor_dim: int, hidden: int, flat: np.ndarray, device: torch.device | str = "cpu") -> PairEnergy:
+        energy = cls(descriptor_dim, hidden)
+        expected = sum(p.numel() for p in energy.parameters())
+        if flat.shape != (expected,):
+            raise ValueError(
+                f"parameters: {flat.shape[0] if flat.ndim == 1 else flat.shape} values, an energy of hidden size {hidden} has {expected}"
+            )
+        torch.nn.utils.vector_to_parameters(torch.as_tensor(flat, dtype=torch.float32), energy.parameters())
+        return energy.to(device).eval()
+
+
+@dataclass
+class Term:
+    """One A that B's pose is judged against: its NDF and latent, and optionally a learned energy."""
+
+    model: NDF
+    latent: Latent
+    energy: PairEnergy | None
+    desc_B: Tensor | None  # B's own descriptors at its points, in the energy's model (None: collision only)
+    weight: float = 1.0
+
+
+def _moved(points: Tensor, w: Tensor, t: Tensor, centre: Tensor) -> Tensor:
+    """points (S, M, 3) each rotated by exp(w_s) about its centre_s (S, 1, 3) and shifted by t_s."""
+    return torch.einsum("sij,smj->smi", _skew_exp(w), points - centre) + centre + t[:, None]
+
+
+CLEARANCE_M = 0.005
+MAX_STEP_RAD = 0.05  # one descent step turns B by at most ~3 deg ...
+MAX_STEP_M = 0.01  # ... and moves it by at most 1 cm
+
+
+def _bounded(step: Tensor, limit: float) -> Tensor:
+    """(S, 3) steps scaled down where longer than `limit` (smoothly differentiable for training)."""
+    norm = step.norm(dim=-1, keepdim=True)
+    return step * (limit / torch.maximum(norm, torch.full_like(norm, limit)))
+
+
+def total_energy(terms: list[Term], points: Tensor, collision_weight: float) -> Tensor:
+    """points (S, M, 3) of B -> (S,) summed energy of every term plus the collision penalty."""
+    S = points.shape[0]
+    total = torch.zeros(S, device=points.device)
+    for term in terms:
+        latent = Latent(term.latent.z.expand(S, -1, -1), term.latent.centre.expand(S, -1))
+        if term.energy is not None:
+            total = total + term.weight * term.energy(term.model.descriptors(latent, points), term.desc_B)
+        if collision_weight > 0:
+            # thin walls make depth inside A tiny: penalise B's points within a clearance band
+            # of A's surface instead (0: none in it, 1: all on or inside A)
+            closeness = (CLEARANCE_M - term.model.sdf(latent, points)).clamp_min(0.0) / CLEARANCE_M
+            total = total + collision_weight * closeness.clamp_max(1.0).mean(-1)
+    return total
+
+
+def descend(terms: list[Term], energy_steps: PairEnergy | None, points: Tensor, steps: int, collision_weight: float, create_graph: bool):
+    """Gradient descent on the pose of B's points (S, M, 3) -> (w, t, centre, energies per step)."""
+    S = points.shape[0]
+    centre = points.mean(1, keepdim=True)
+    w = torch.zeros(S, 3, device=points.device, requires_grad=True)
+    t = torch.zeros(S, 3, device=points.device, requires_grad=True)
+    step_rot, step_trans = energy_steps.log_step.exp() if energy_steps is not None else torch.tensor([0.05, 0.01], device=points.device)
+    history = []
+    for _ in range(steps):
+        e = total_energy(terms, _moved(points, w, t, centre), collision_weight)
+        history.append(e)
+        gw, gt = torch.autograd.grad(e.sum(), (w, t), create_graph=create_graph)
+        w = w - _bounded(step_rot * gw, MAX_STEP_RAD)
+        t = t - _bounded(step_trans * gt, MAX_STEP_M)
+        if not create_graph:
+            w, t = w.detach().requires_grad_(True), t.detach().requires_grad_(True)
+    return w, t, centre, history
+
+
+def _chamfer(a: Tensor, b: Tensor) -> Tensor:
+    d = torch.cdist(a, b)
+    return d.min(-1).values.mean(-1) + d.min(-2).values.mean(-1)
+
+
+def _augment(A: np.ndarray, B: np.ndarray, cfg: EnergyConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The pair skewed together (relation kept), then each cloud noised and partly occluded."""
+    centre = A.mean(0)
+    L = np.eye(3) + rng.uniform(-cfg.skew, cfg.skew, (3, 3))
+    out = []
+    for cloud in (A, B):
+        c = (cloud - centre) @ L.T + centre + rng.normal(0, cfg.noise_m, cloud.shape)
+        normal = Rotation.random(random_state=rng).apply([0, 0, 1.0])
+        proj = (c - c.mean(0)) @ normal
+        cut = np.quantile(proj, 1 - rng.uniform(0, cfg.occlusion))
+        out.append(c[proj <= cut])
+    return out[0], out[1]
+
+
+def _perturbation(cfg: EnergyConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    axis = Rotation.random(random_state=rng).apply([0, 0, 1.0])
+    R = Rotation.from_rotvec(axis * np.deg2rad(rng.uniform(0, cfg.max_angle_deg))).as_matrix()
+    direction = rng.normal(size=3)
+    return R, direction / np.linalg.norm(direction) * rng.uniform(0, cfg.max_shift_m)
+
+
+def _device(model: NDF) -> torch.device:
+    return next(model.parameters()).device
+
+
+def _encode(model: NDF, cloud: np.ndarray, n_points: int) -> Latent:
+    return model.encode(torch.from_numpy(normalize_density(cloud, n_points))[None].to(_device(model)))
+
+
+def train_energy(
+    model_A: NDF, model_B: NDF, pairs: list[tuple[np.ndarray, np.ndarray]], cfg: EnergyConfig = EnergyConfig(), n_points: int = 256
+) -> tuple[PairEnergy, dict[str, float]]:
+    """pairs: (cloud A, cloud B in its demonstrated final pose), same frame. -> energy, figures
+    (Chamfer to the demonstrated cloud before and after refinement, on fresh perturbations of
+    the un-augmented demos, mm)."""
+    if not pairs:
+        raise ValueError("pairs: at least one demonstration is needed")
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    energy = PairEnergy(model_A.cfg.descriptor_dim, cfg.hidden).to(_device(model_A))
+    opt = torch.optim.Adam(energy.parameters(), lr=cfg.lr)
+    for p in (*model_A.parameters(), *model_B.parameters()):
+        p.requires_grad_(False)
+
+    def encoded(A: np.ndarray, B: np.ndarray, rng: np.random.Generator) -> tuple[Term, Tensor]:
+        with torch.no_grad():
+            latent_A = _encode(model_A, A, n_points)
+            latent_B = _encode(model_B, B, n_points)
+            pts_B = torch.from_numpy(normalize_density(B, cfg.points, seed=int(rng.integers(2**31)))).to(_device(model_B))
+            desc_B = model_B.descriptors(latent_B, pts_B[None])[0]
+        return Term(model_A, latent_A, energy, desc_B), pts_B
+
+    def perturbed(pts_B: Tensor, rng: np.random.Generator) -> Tensor:
+        R, t = _perturbation(cfg, rng)
+        pts = pts_B.cpu().numpy()
+        c = pts.mean(0)
+        return torch.from_numpy(((pts - c) @ R.T + c + t).astype(np.float32)).to(pts_B.device)
+
+    # encoding is the costly part: a pool of augmented copies of every demo, encoded once
+    pool = [encoded(*_augment(A, B, cfg, rng), rng) for A, B in pairs for _ in range(cfg.augmentations)]
+    held_out = [encoded(A, B, rng) for A, B in pairs]
+
+    def run(term: Term, truth: Tensor, start: Tensor, steps: int, create_graph: bool) -> Tensor:
+        w, t, centre, _ = descend([term], energy, start[None], steps, 0.0, create_graph)
+        refined = _moved(start[None], w, t, centre)
+        return _chamfer(refined, truth[None])[0]
+
+    started = time.time()
+    from tqdm import tqdm
+
+    for _ in tqdm(range(cfg.train_steps), desc="train energy", mininterval=10):
+        loss = torch.zeros(())
+        for _ in range(cfg.batch):
+            term, truth = pool[int(rng.integers(len(pool)))]
+            loss = loss + run(term, truth, perturbed(truth, rng), cfg.unroll, True) / cfg.batch
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    check = np.random.default_rng(cfg.seed + 1)
+    before, after = [], []
+    for k in range(16):
+        term, truth = held_out[k % len(held_out)]
+        start = perturbed(truth, check)
+        before.append(float(_chamfer(start[None], truth[None])[0]))
+        after.append(float(run(term, truth, start, cfg.refine_steps, False).detach()))
+    energy.eval()
+    return energy, {
+        "chamfer_perturbed_mm": 1000 * float(np.mean(before)),
+        "chamfer_refined_mm": 1000 * float(np.mean(after)),
+        "train_s": time.time() - started,
+    }
+
+
+def refine(
+    terms: list[Term],
+    model_B: NDF,
+    latent_B: Latent,
+    points_B: np.ndarray,
+    poses: np.ndarray,
+    collision_weight: float,
+    steps: int,
+    n_points: int = 64,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate poses (S, 4, 4) of B (start -> final) refined on the summed energy ->
+    (poses, energies), lowest energy first. `points_B`: B's cloud in its start pose, `latent_B`
+    its encoding; each learned term gets B's own descriptors at the points the energy sums over."""
+    device = latent_B.z.device
+    pts = torch.from_numpy(normalize_density(points_B, n_points)).to(device)
+    with torch.no_grad():
+        desc_B = model_B.descriptors(latent_B, pts[None])[0]
+    terms = [Term(t.model, t.latent, t.energy, desc_B if t.energy is not None else None, t.weight) for t in terms]
+    P = torch.as_tensor(poses, dtype=torch.float32, device=device)
+    start = torch.einsum("sij,mj->smi", P[:, :3, :3], pts) + P[:, None, :3, 3]
+    steps_from = next((t.energy for t in terms if t.energy is not None), None)
+    w, t, centre, _ = descend(terms, steps_from, start, steps, collision_weight, False)
+    with torch.no_grad():
+        R = _skew_exp(w)
+        final = total_energy(terms, _moved(start, w, t, centre), collision_weight).cpu().numpy()
+    # the refinement moves B's points by x -> R (x - c) + c + t, i.e. a world-frame delta
+    Rn, tn, cn = R.detach().cpu().numpy(), t.detach().cpu().numpy(), centre[:, 0].detach().cpu().numpy()
+    delta = np.tile(np.eye(4), (len(poses), 1, 1))
+    delta[:, :3, :3] = Rn
+    delta[:, :3, 3] = cn - np.einsum("sij,sj->si", Rn, cn) + tn
+    out = delta @ poses
+    U, _, Vt = np.linalg.svd(out[:, :3, :3])
+    out[:, :3, :3] = U @ Vt
+    order = np.argsort(final)
+    return out[order], final[order].astype(np.float64)

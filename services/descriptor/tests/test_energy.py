@@ -1,0 +1,113 @@
+"""The pair energy (EBM): fitted from demos it pulls perturbed poses back toward the
+demonstrated one; refinement against A's collision term pushes B out of A; bad input is refused."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import cKDTree
+
+from rndf_descriptor.core import DescriptorCore
+from rndf_descriptor.energy import CLEARANCE_M, EnergyConfig
+from rndf_protocol import InvalidArgument
+from rndf_protocol.demos import load_demos
+from rndf_protocol.messages import EnergyTerm, EnergyTrainRequest, RefineRequest
+
+DEMOS = Path(__file__).resolve().parents[2] / "solver" / "rndf_solver" / "demos"
+
+
+@pytest.fixture(scope="module")
+def core():
+    return DescriptorCore(device="cpu", energy=EnergyConfig(train_steps=40, augmentations=2, refine_steps=30))
+
+
+@pytest.fixture(scope="module")
+def bowl_on_mug():
+    _, cats, demos = load_demos(DEMOS / "bowl_on_mug")
+    return cats, demos[:4]
+
+
+@pytest.fixture(scope="module")
+def fitted(core, bowl_on_mug):
+    cats, demos = bowl_on_mug
+    return core.train_energy(EnergyTrainRequest(cats["A"], cats["B"], demos, seed=0))
+
+
+def _final(demo) -> np.ndarray:
+    T = demo.T_B.matrix
+    return demo.cloud_B @ T[:3, :3].T + T[:3, 3]
+
+
+def test_fitted_energy_pulls_perturbed_demos_back(fitted):
+    assert fitted.parameters.ndim == 1 and fitted.hidden == 64 and fitted.model_version
+    figures = fitted.figures
+    assert figures["chamfer_refined_mm"] < 0.85 * figures["chamfer_perturbed_mm"], figures
+
+
+def test_refine_ranks_candidates_by_energy_and_improves_a_shifted_pose(core, fitted, bowl_on_mug):
+    cats, demos = bowl_on_mug
+    demo = demos[0]
+    shifted = demo.T_B.matrix.copy()
+    shifted[:3, 3] += [0.03, -0.02, 0.02]
+    reply = core.refine(
+        RefineRequest(
+            cats["B"],
+            demo.cloud_B,
+            np.stack([shifted, demo.T_B.matrix]),
+            [EnergyTerm(cats["A"], demo.cloud_A, fitted.parameters, fitted.hidden)],
+        )
+    )
+    assert reply.poses.shape == (2, 4, 4) and np.all(np.diff(reply.energies) >= 0)
+    np.testing.assert_allclose(
+        reply.poses[:, :3, :3] @ reply.poses[:, :3, :3].transpose(0, 2, 1), np.broadcast_to(np.eye(3), (2, 3, 3)), atol=1e-5
+    )
+    final = _final(demo)
+
+    def gap(T: np.ndarray) -> float:
+        return float(np.median(cKDTree(final).query(demo.cloud_B @ T[:3, :3].T + T[:3, 3])[0]))
+
+    moved_from_shift = min(gap(T) for T in reply.poses)
+    assert moved_from_shift < gap(shifted), "refinement moved no candidate closer to the demonstrated pose"
+
+
+def test_collision_term_moves_B_off_A(core, bowl_on_mug):
+    cats, demos = bowl_on_mug
+    demo = demos[0]
+    sunk = demo.T_B.matrix.copy()
+    sunk[2, 3] -= 0.02  # the bowl 2 cm down into the mug's walls
+    model, _ = core.model(cats["A"])
+    latent = model.encode(core.prepare(demo.cloud_A))
+
+    def in_clearance(T: np.ndarray) -> float:
+        pts = torch.as_tensor(demo.cloud_B @ T[:3, :3].T + T[:3, 3], dtype=torch.float32)[None]
+        with torch.no_grad():
+            return float((model.sdf(latent, pts) < CLEARANCE_M).float().mean())
+
+    term = EnergyTerm(cats["A"], demo.cloud_A)  # no learned energy: collision only
+    reply = core.refine(RefineRequest(cats["B"], demo.cloud_B, sunk[None], [term], collision_weight=1.0, steps=40))
+    before, after = in_clearance(sunk), in_clearance(reply.poses[0])
+    assert before > 0.05 and after < 0.3 * before, (before, after)
+
+
+def test_bad_energy_requests_are_refused(core, fitted, bowl_on_mug):
+    cats, demos = bowl_on_mug
+    demo = demos[0]
+    good = RefineRequest(
+        cats["B"], demo.cloud_B, demo.T_B.matrix[None], [EnergyTerm(cats["A"], demo.cloud_A, fitted.parameters, fitted.hidden)]
+    )
+    with pytest.raises(InvalidArgument, match=r"terms\[0\].parameters"):
+        core.refine(replace(good, terms=[EnergyTerm(cats["A"], demo.cloud_A, fitted.parameters[:-3], fitted.hidden)]))
+    with pytest.raises(InvalidArgument, match="terms"):
+        core.refine(replace(good, terms=[]))
+    with pytest.raises(InvalidArgument, match="poses"):
+        core.refine(replace(good, poses=np.zeros((0, 4, 4))))
+    with pytest.raises(InvalidArgument, match="category"):
+        core.refine(replace(good, category="teapot"))
+    with pytest.raises(InvalidArgument, match="demos"):
+        core.train_energy(EnergyTrainRequest(cats["A"], cats["B"], []))
+    with pytest.raises(InvalidArgument, match=r"demos\[0\].cloud_B"):
+        core.train_energy(EnergyTrainRequest(cats["A"], cats["B"], [replace(demo, cloud_B=demo.cloud_B[:3])]))
