@@ -58,21 +58,40 @@ def _demos(args: argparse.Namespace) -> int:
     return 0
 
 
+def _in_process_solver(args: argparse.Namespace):
+    """Solver and descriptor cores in this process, with the requested method or ablation."""
+    from rndf_protocol.demos import load_demos
+    from rndf_solver.core import SHIPPED_DEMOS
+
+    if args.method == "patch_match":
+        from rndf_solver.baselines import PatchMatch
+
+        return PatchMatch(load_demos(SHIPPED_DEMOS / args.task)[2]).solve
+    from rndf_descriptor.core import DescriptorCore
+    from rndf_protocol.messages import TeachRequest
+    from rndf_solver.core import SolverCore
+    from rndf_solver.relational import SolveConfig, TeachConfig
+
+    task_dir = Path(args.task_dir).expanduser()
+    descriptor = DescriptorCore()
+    if args.ablation in ("single_demo", "no_alignment"):  # taught afresh from the shipped demos
+        import tempfile
+
+        task_dir = Path(tempfile.mkdtemp(prefix=f"rndf-{args.ablation}-"))
+        name, categories, demos = load_demos(SHIPPED_DEMOS / args.task)
+        labelled = [d for d in demos if d.keypoint is not None][:1]
+        cfg = TeachConfig(align=args.ablation != "no_alignment")
+        SolverCore(descriptor, task_dir).teach(TeachRequest(name, categories, labelled if args.ablation == "single_demo" else demos), cfg)
+    return SolverCore(descriptor, task_dir, solve_cfg=SolveConfig(refine=args.ablation != "no_ebm")).solve
+
+
 def _eval(args: argparse.Namespace) -> int:
     from rndf_sim.evaluate import run_trials
 
+    if not args.in_process and (args.method != "rndf" or args.ablation):
+        raise SystemExit("rndf eval: --method and --ablation need --in-process (the running stack serves R-NDF as taught)")
     if args.in_process:  # development: solver + descriptor cores in this process, no stack
-        from rndf_descriptor.core import DescriptorCore
-        from rndf_solver.core import SolverCore
-
-        result = run_trials(
-            args.task,
-            args.setting,
-            args.trials,
-            args.seed,
-            SolverCore(DescriptorCore(), Path(args.task_dir).expanduser()).solve,
-            args.cameras,
-        )
+        result = run_trials(args.task, args.setting, args.trials, args.seed, _in_process_solver(args), args.cameras)
     else:
         from rndf_protocol import keys
         from rndf_protocol.messages import SolveReply
@@ -90,14 +109,18 @@ def _eval(args: argparse.Namespace) -> int:
             )
         finally:
             session.close()
+    result.update(method=args.method, ablation=args.ablation or "none", cameras=args.cameras)
+    from collections import Counter
+
     summary = {k: v for k, v in result.items() if k != "outcomes"}
+    summary["reasons"] = dict(Counter(o["reason"] for o in result["outcomes"]))
     print(json.dumps(result if args.json else summary))
     if args.save:
         from rndf_client.results import save_record
 
         save_record(
             args.save,
-            f"Success: {args.task} ({args.setting})",
+            f"Success: {args.task} ({args.setting}, {args.method}{', ' + args.ablation if args.ablation else ''}, {args.cameras} cameras)",
             summary,
             "Unseen (test-split) instances; judged by contact after 2 s, upright within 15 deg (bowl, bottle), no deep contact, flip test for resting relations.",
         )
@@ -185,6 +208,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     ev.add_argument("--save", default=None, help="save the summary for `rndf results`")
     ev.add_argument("--in-process", action="store_true", help="run solver and descriptor here (development)")
     ev.add_argument("--task-dir", default="~/.local/share/rndf/tasks", help="with --in-process: taught tasks")
+    ev.add_argument("--method", default="rndf", choices=["rndf", "patch_match"], help="with --in-process: R-NDF or a baseline")
+    ev.add_argument("--ablation", default="", choices=["", "no_ebm", "single_demo", "no_alignment"], help="with --in-process")
     ev.set_defaults(func=_eval)
     ge = sub.add_parser("eval-grasp", help="grasp success in simulation (grasp + planner cores in-process)")
     ge.add_argument("--categories", nargs="+", default=["mug", "bowl", "bottle"])

@@ -3,7 +3,9 @@
 Each trial: A and B (test instances) in random poses ("upright" on the table, or "arbitrary":
 uniform SO(3) in the air), clouds rendered by the 4 cameras and segmented, the solver asked for
 T_B (over Zenoh like any client), B reset to T_B @ its start pose, then the success check.
-Deterministic per seed.
+Deterministic per seed. Besides the verdict, each trial records how far the solution put B's
+relation point (handle centre, base centre) from A's (any peg of a rack, the rim, the floor)
+and B's tilt, before physics: they tell a localisation miss from a near miss.
 """
 
 from __future__ import annotations
@@ -15,11 +17,21 @@ from tqdm import tqdm
 
 from rndf_protocol import RndfError
 from rndf_protocol.messages import SolveReply, SolveRequest
-from rndf_sim.objects import SPLITS, make_object
+from rndf_sim.objects import SPLITS, ObjectInstance, make_object
 from rndf_sim.relations import judge, relation
+from rndf_sim.task_table import Relation
 from rndf_sim.world import World
 
 SolveFn = Callable[[SolveRequest], SolveReply]
+
+
+def placement_error_mm(rel: Relation, A: ObjectInstance, T_A: np.ndarray, B: ObjectInstance, T_B: np.ndarray) -> float:
+    """Distance from B's relation point to the nearest of A's (a rack's every peg counts)."""
+    any_peg = rel.keypoint_A.startswith("peg")  # a mug may hang on whichever peg it is given
+    names = [k for k in A.keypoints if k.startswith("peg") and k.endswith("_mid")] if any_peg else [rel.keypoint_A]
+    targets = np.array([T_A[:3, :3] @ A.keypoints[k] + T_A[:3, 3] for k in names])
+    point = T_B[:3, :3] @ B.keypoints[rel.keypoint_B] + T_B[:3, 3]
+    return float(np.linalg.norm(targets - point, axis=1).min() * 1000)
 
 
 def run_trials(task: str, setting: str, trials: int, seed: int, solve: SolveFn, cameras: int = 4) -> dict:
@@ -41,7 +53,7 @@ def run_trials(task: str, setting: str, trials: int, seed: int, solve: SolveFn, 
                 world.add_object("A", A, T_A, fixed=True)
                 T_start = world.place_upright("B", B, rng, xy=np.array([0.55, -0.18]) + rng.uniform(-0.03, 0.03, 2))
             else:
-                world.place_arbitrary("A", A, rng, centre=np.array([0.55, 0.18, 0.85]))
+                T_A = world.place_arbitrary("A", A, rng, centre=np.array([0.55, 0.18, 0.85]))
                 T_start = world.place_arbitrary("B", B, rng, centre=np.array([0.55, -0.18, 0.85]))
             frames = world.capture(cameras)
             clouds = {role: world.object_cloud(role, frames) for role in ("A", "B")}
@@ -52,12 +64,31 @@ def run_trials(task: str, setting: str, trials: int, seed: int, solve: SolveFn, 
                 outcomes.append({**outcome, "success": False, "reason": f"solve failed: {exc}"})
                 continue
             world.remove("B")
-            world.add_object("B", B, reply.T_B.matrix @ T_start)
+            T_B = reply.T_B.matrix @ T_start
+            world.add_object("B", B, T_B)
             ok, reason, checks = judge(world, task)
             outcomes.append(
-                {**outcome, "success": ok, "reason": reason, "checks": checks, "scores": reply.scores, "timings": reply.timings}
+                {
+                    **outcome,
+                    "success": ok,
+                    "reason": reason,
+                    "checks": checks,
+                    "placement_error_mm": placement_error_mm(rel, A, T_A, B, T_B),
+                    "tilt_deg": float(np.degrees(np.arccos(np.clip((T_A[:3, :3].T @ T_B[:3, :3])[2, 2], -1, 1)))),
+                    "scores": reply.scores,
+                    "timings": reply.timings,
+                }
             )
     finally:
         world.close()
     rate = float(np.mean([o["success"] for o in outcomes])) if outcomes else 0.0
-    return {"task": task, "setting": setting, "trials": trials, "seed": seed, "success_rate": rate, "outcomes": outcomes}
+    errors = [o["placement_error_mm"] for o in outcomes if "placement_error_mm" in o]
+    return {
+        "task": task,
+        "setting": setting,
+        "trials": trials,
+        "seed": seed,
+        "success_rate": rate,
+        "median_placement_error_mm": float(np.median(errors)) if errors else None,
+        "outcomes": outcomes,
+    }

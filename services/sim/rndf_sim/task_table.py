@@ -12,13 +12,14 @@ class Relation:
     category_A: str
     category_B: str
     keypoint_A: str  # the labelled point x_AB, on A
+    keypoint_B: str  # the point of B that the relation puts at x_AB (for diagnostics)
     needs_upright: bool
 
 
 RELATIONS = {
-    "mug_on_rack": Relation("mug_on_rack", "rack", "mug", "peg0_mid", False),
-    "bowl_on_mug": Relation("bowl_on_mug", "mug", "bowl", "rim_centre", True),
-    "bottle_in_container": Relation("bottle_in_container", "container", "bottle", "floor_centre", True),
+    "mug_on_rack": Relation("mug_on_rack", "rack", "mug", "peg0_mid", "handle_centre", False),
+    "bowl_on_mug": Relation("bowl_on_mug", "mug", "bowl", "rim_centre", "base_centre", True),
+    "bottle_in_container": Relation("bottle_in_container", "container", "bottle", "floor_centre", "base_centre", True),
 }
 
 

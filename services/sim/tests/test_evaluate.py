@@ -59,6 +59,8 @@ def test_trials_report_every_outcome_with_its_reason():
     assert result["success_rate"] == 0.0 and len(result["outcomes"]) == 2
     assert all(o["reason"].startswith("failed:") and "contact" in o["reason"] for o in result["outcomes"])
     json.dumps(result)  # what `rndf eval --json` prints
+    # identity leaves B on its side of the table, about 36 cm from A
+    assert all(200 < o["placement_error_mm"] < 600 and o["tilt_deg"] < 5 for o in result["outcomes"])
     refused = run_trials("bowl_on_mug", "upright", 1, 0, _refuse)
     assert refused["outcomes"][0]["reason"].startswith("solve failed") and "degenerate" in refused["outcomes"][0]["reason"]
     assert run_trials("bowl_on_mug", "upright", 1, 0, _identity)["outcomes"][0]["B"] == result["outcomes"][0]["B"], "deterministic per seed"

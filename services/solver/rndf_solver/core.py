@@ -14,6 +14,7 @@ from rndf_solver.relational import SolveConfig, TeachConfig, solve, teach
 from rndf_solver.taskfile import TaskRegistry, load_task, save_task
 
 SHIPPED_TASKS = Path(__file__).with_name("tasks")
+SHIPPED_DEMOS = Path(__file__).with_name("demos")
 
 
 class SolverCore:

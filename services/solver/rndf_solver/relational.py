@@ -42,6 +42,7 @@ class TeachConfig:
     query_points: int = 256
     query_spread_m: float = 0.025  # std of the Gaussian cloud of query points around x_AB
     rounds: int = 2
+    align: bool = True  # off (the no_alignment ablation): every demo keeps the labelled demo's query points
     energy: bool = True  # fit the pair energy (EBM) too
     energy_steps: int = 0  # 0: the descriptor service's default
     seed: int = 0
@@ -93,19 +94,25 @@ def teach(
     centre = demos[0].keypoint
     X = rng.normal(0.0, cfg.query_spread_m, (cfg.query_points, 3))  # task frame: centred on x_AB
     poses = [np.eye(4) for _ in demos]
-    poses[0][:3, 3] = centre
+    for T in poses:
+        T[:3, 3] = centre
     cat_A, cat_B = categories["A"], categories["B"]
 
     def describe(category: str, cloud: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, str]:
         reply = backend.descriptors(DescriptorsRequest(category, cloud, points))
         return reply.descriptors, reply.model_version
 
+    def mean_A() -> np.ndarray:
+        return np.mean([describe(cat_A, d.cloud_A, _apply(T, X))[0] for d, T in zip(demos, poses, strict=True)], axis=0)
+
     target_A, version_A = describe(cat_A, demos[0].cloud_A, _apply(poses[0], X))
-    for _ in range(cfg.rounds):
+    if not cfg.align:
+        target_A = mean_A()
+    for _ in range(cfg.rounds if cfg.align else 0):
         for i in range(1, len(demos)):
             reply = backend.localize(LocalizeRequest(cat_A, demos[i].cloud_A, X, target_A, seed=cfg.seed + i))
             poses[i] = reply.poses[0]
-        target_A = np.mean([describe(cat_A, d.cloud_A, _apply(T, X))[0] for d, T in zip(demos, poses, strict=True)], axis=0)
+        target_A = mean_A()
     described_B = [describe(cat_B, _final_B(d), _apply(T, X)) for d, T in zip(demos, poses, strict=True)]
     target_B = np.mean([desc for desc, _ in described_B], axis=0)
     task = CompiledTask(name, dict(categories), X, target_A, target_B, pair_version(version_A, described_B[0][1]), time.time(), len(demos))
