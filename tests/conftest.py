@@ -30,7 +30,8 @@ class Stack:
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.log_dir = tmp / "logs"
-        cmd = [RNDF, "up", "--port", str(self.port), "--log-dir", str(self.log_dir)]
+        self.viz_dir = tmp / "rerun"  # every service records the shared Rerun recording here
+        cmd = [RNDF, "up", "--port", str(self.port), "--log-dir", str(self.log_dir), "--viz-dir", str(self.viz_dir)]
         if only:
             cmd += ["--only", *only]
         self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=open(tmp / "launcher.err", "wb"), text=True)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 from rerun.chunk import RrdReader
@@ -28,3 +29,24 @@ def test_demo_episode_runs_every_stage_and_records_it(stack, tmp_path):
     assert out.returncode == (0 if result["success"] else 1)
     entities = set(RrdReader(tmp_path / "bowl_on_mug_seed1.rrd").store().schema().entity_paths())
     assert {"/world/clouds/A", "/world/clouds/B", "/world/clouds/B_solved", "/world/poses/T_B", "/episode/log"} <= entities
+
+
+def test_services_share_one_rerun_recording(stack):
+    """After the episode above, every service that handled a request has logged it into the same
+    recording (application "rndf", one recording id), readable by rerun's own reader."""
+    warnings.filterwarnings("ignore", message="RRD file has no footer")
+    seen, ids = set(), set()
+    for service in ("perception", "descriptor", "solver", "grasp", "planner"):
+        path = stack.viz_dir / f"{service}.rrd"
+        assert path.exists(), f"{service} wrote no recording"
+        reader = RrdReader(path)  # still being written: no footer yet, so read it as a stream
+        ids |= {(e.application_id, e.recording_id) for e in reader.recordings()}
+        seen |= set(reader.stream().collect().schema().entity_paths())
+    assert len(ids) == 1 and next(iter(ids))[0] == "rndf", f"services recorded into different recordings: {ids}"
+    assert {
+        "/perception/segment/reply/clouds/A",
+        "/descriptor/localize/reply/poses/0",
+        "/solver/solve/reply/T_B",
+        "/grasp/propose/reply/grasps/0/pose",
+        "/solver/solve/reply/timings/stage_A_s",
+    } <= seen, sorted(seen)[:40]

@@ -20,8 +20,8 @@ def _up(args: argparse.Namespace) -> int:
     from rndf_protocol.logs import setup_logging
 
     setup_logging("launcher")
-    launcher = Launcher(port=args.port, only=args.only, log_dir=Path(args.log_dir))
     console = Console(stderr=True)
+    launcher = Launcher(port=args.port, only=args.only, log_dir=Path(args.log_dir), extra_env=_viz_env(args, console))
     with console.status("starting the router and services..."):
         launcher.start(timeout=args.timeout)
     table = Table(title=f"rndf up: router {launcher.endpoint}")
@@ -34,6 +34,30 @@ def _up(args: argparse.Namespace) -> int:
     print(json.dumps({"event": "ready", "endpoint": launcher.endpoint}), flush=True)
     launcher.run()
     return 0
+
+
+def _viz_env(args: argparse.Namespace, console) -> dict[str, str]:
+    """Environment that puts every service into one shared Rerun recording (rndf_protocol.viz)."""
+    import uuid
+
+    if not (args.viz or args.viz_dir):
+        return {}
+    env = {"RNDF_RECORDING_ID": f"rndf-up-{uuid.uuid4().hex[:8]}"}
+    if args.viz_dir:
+        env["RNDF_RERUN"] = f"save:{args.viz_dir}"
+        console.print(
+            f"rerun: every service records into {args.viz_dir}/<service>.rrd; open them together with `rerun {args.viz_dir}/*.rrd`"
+        )
+        return env
+    import rerun as rr
+
+    from rndf_protocol.viz import APP_ID, blueprint
+
+    recording = rr.RecordingStream(APP_ID, recording_id=env["RNDF_RECORDING_ID"])
+    url = rr.serve_grpc(recording=recording, default_blueprint=blueprint())  # lives as long as `rndf up`
+    env["RNDF_RERUN"] = f"grpc:{url}"
+    console.print(f"rerun: services stream to {url}; watch with `rerun --connect {url}`")
+    return env
 
 
 def service_status(session, timeout: float = 2.0) -> list[dict]:
@@ -105,6 +129,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     up.add_argument("--only", nargs="+", default=None, help="start only these services")
     up.add_argument("--log-dir", default="logs/services")
     up.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for every service to be live")
+    up.add_argument("--viz", action="store_true", help="serve one shared Rerun recording of every service (prints the viewer URL)")
+    up.add_argument("--viz-dir", default=None, help="instead, every service saves the shared recording to DIR/<service>.rrd")
     up.set_defaults(func=_up)
     st = sub.add_parser("status", help="list live services with their versions")
     st.add_argument("--connect", default=None, help="router endpoint, e.g. tcp/127.0.0.1:7447")

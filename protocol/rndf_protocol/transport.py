@@ -20,7 +20,7 @@ from typing import Any, TypeVar
 
 import zenoh
 
-from rndf_protocol import keys
+from rndf_protocol import keys, viz
 from rndf_protocol.codec import decode, encode
 from rndf_protocol.errors import DeadlineExceeded, Internal, InvalidArgument, RndfError, Unavailable, error_from_code
 from rndf_protocol.messages import ErrorReply, HealthReply, HealthRequest
@@ -210,13 +210,26 @@ class ServiceRuntime:
         self._stopped = threading.Event()
         self._raw: list[Any] = []
         self.server.serve(keys.health(service), HealthRequest, self._health, complete=False)
+        recording = viz.recording_from_env(service)
+        self.traffic = viz.TrafficLogger(service, recording) if recording is not None else None
         self.token = self.session.liveliness().declare_token(keys.alive(service, self.instance))
 
     def _health(self, _: HealthRequest) -> HealthReply:
         return HealthReply(self.service, self.instance, self.version, time.time() - self.started, True, self._details())
 
     def serve(self, verb: str, request_type: type, handler: Callable[[Any], Any]) -> None:
+        if self.traffic is not None:
+            handler = self._recorded(verb, handler)
         self.server.serve(keys.verb(self.service, verb), request_type, handler)
+
+    def _recorded(self, verb: str, handler: Callable[[Any], Any]) -> Callable[[Any], Any]:
+        def recorded(request: Any) -> Any:
+            start = time.perf_counter()
+            reply = handler(request)
+            self.traffic(verb, request, reply, time.perf_counter() - start)
+            return reply
+
+        return recorded
 
     def declare_queryable(self, key: str, callback: Callable[[zenoh.Query], None]) -> None:
         """A raw queryable (answered on Zenoh's thread: keep `callback` trivial), undeclared on close."""
@@ -235,6 +248,8 @@ class ServiceRuntime:
         self.close()
 
     def close(self) -> None:
+        if self.traffic is not None:
+            self.traffic.rec.flush(timeout_sec=5.0)
         self.token.undeclare()
         for q in self._raw:
             q.undeclare()

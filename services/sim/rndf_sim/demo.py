@@ -9,6 +9,7 @@ error, so the output always says exactly how far the real pipeline goes.
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -107,6 +108,27 @@ def _offset(T: np.ndarray, world: np.ndarray) -> Pose:
     return Pose(out)
 
 
+def clear_approach(A: np.ndarray, B_placed: np.ndarray, clearance: float = 0.006) -> np.ndarray:
+    """Unit direction to back B away from its place pose along which it stays clear of A: straight
+    up for an object set down on A, outward along the peg for a mug hung on a rack (its handle
+    is around the peg, so lifting it would catch). Candidates: up, then outward from A's centre
+    horizontally, tilted up a little; the first whose straight path keeps B's points `clearance`
+    from A's is used (up when none does)."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(A)
+    outward = B_placed.mean(0) - A.mean(0)
+    outward[2] = 0.0
+    outward /= max(np.linalg.norm(outward), 1e-9)
+    up = np.array([0.0, 0.0, 1.0])
+    for d in (up, outward, outward + 0.3 * up):
+        d = d / np.linalg.norm(d)
+        path = [B_placed + s * d for s in np.linspace(0.015, APPROACH_M, 7)]
+        if all(tree.query(P, distance_upper_bound=clearance)[0].min() == np.inf for P in path):
+            return d
+    return up
+
+
 def pick_request(start: np.ndarray, G: np.ndarray, obstacles: np.ndarray | None = None) -> PlanRequest:
     """Above the grasp along its approach, straight in, close, straight up by LIFT_M."""
     pre_grasp = _offset(G, -G[:3, 2] * APPROACH_M)
@@ -118,8 +140,10 @@ def plan_pick_and_place(
     session, start: np.ndarray, grasps: list, T_B: np.ndarray, clouds: dict, timeout: float
 ) -> tuple[PlanReply, PlanReply]:
     """Pick: above the grasp, straight down the approach, close, lift. Place: the carried object
-    to above its place pose (T_B @ grasp), straight down, open, straight back up. The first grasp
-    (by score) whose whole motion plans is used."""
+    to its pre-place pose (backed off along `clear_approach`), straight in, open, straight back
+    out. The first grasp (by score) whose whole motion plans is used."""
+    B_placed = clouds["B"] @ T_B[:3, :3].T + T_B[:3, 3]
+    approach = clear_approach(clouds["A"], B_placed)
     errors = []
     for g in grasps:
         G = g.pose.matrix
@@ -135,13 +159,13 @@ def plan_pick_and_place(
             )
             stage = "place"
             carried = (clouds["B"] - G[:3, 3]) @ G[:3, :3]
-            above = _offset(place, np.array([0.0, 0.0, APPROACH_M]))
+            pre_place = _offset(place, approach * APPROACH_M)
             place_plan = call(
                 session,
                 keys.verb("planner", "plan"),
                 PlanRequest(
                     pick.trajectory.positions[-1],
-                    [above, Pose(place), Pose(place), above],
+                    [pre_place, Pose(place), Pose(place), pre_place],
                     clouds["A"],
                     [False, True, True, True],
                     [0.0, 0.0, 0.08, 0.08],
@@ -229,7 +253,11 @@ def demo(task: str, seed: int, as_json: bool, endpoint: str | None = None, episo
     try:
         if session is None:  # no complete stack running: bring one up for this episode
             print("starting the stack (router + services)...", flush=True)
-            launcher = Launcher(log_dir=Path("logs/services"))
+            shared = {}
+            if record_dir:  # the services join the episode's recording, one .rrd per process
+                shared = {"RNDF_RERUN": f"save:{Path(record_dir) / 'services'}", "RNDF_RECORDING_ID": f"rndf-demo-{task}-{seed}"}
+                os.environ["RNDF_RECORDING_ID"] = shared["RNDF_RECORDING_ID"]
+            launcher = Launcher(log_dir=Path("logs/services"), extra_env=shared)
             launcher.start()
             session = open_session(SessionConfig(connect=(launcher.endpoint,)))
         eps = []

@@ -1,12 +1,16 @@
 """The episode's Rerun recording: clouds, the solved relation, grasps, poses and stage timings,
-saved as an .rrd a person opens with `rerun FILE.rrd`."""
+saved as an .rrd a person opens with `rerun FILE.rrd`. It joins the services' shared recording
+(rndf_protocol.viz) when RNDF_RECORDING_ID names one."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
+
+from rndf_protocol.viz import APP_ID, blueprint
 
 COLOURS = {"A": (80, 160, 255), "B": (255, 150, 60), "B_solved": (90, 220, 120)}
 
@@ -15,8 +19,8 @@ class EpisodeRecording:
     def __init__(self, path: Path, task: str, seed: int) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
-        self.rec = rr.RecordingStream("rndf", recording_id=f"{task}-{seed}")
-        self.rec.save(str(path))
+        self.rec = rr.RecordingStream(APP_ID, recording_id=os.environ.get("RNDF_RECORDING_ID", f"{task}-{seed}"))
+        self.rec.save(str(path), default_blueprint=blueprint())
         self.step = 0
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 

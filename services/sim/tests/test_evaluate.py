@@ -66,3 +66,17 @@ def test_trials_report_every_outcome_with_its_reason():
     assert run_trials("bowl_on_mug", "upright", 1, 0, _identity)["outcomes"][0]["B"] == result["outcomes"][0]["B"], "deterministic per seed"
     with pytest.raises(ValueError, match="setting"):
         run_trials("bowl_on_mug", "sideways", 1, 0, _identity)
+
+
+def test_place_approach_backs_off_along_the_peg_for_a_hung_ring():
+    from rndf_sim.demo import clear_approach
+
+    t = np.linspace(0, 1, 60)
+    post = np.stack([np.zeros_like(t), np.zeros_like(t), 0.3 * t], 1)
+    peg = np.stack([0.12 * t, np.zeros_like(t), np.full_like(t, 0.2)], 1)  # along +x from the post
+    angle = np.linspace(0, 2 * np.pi, 40)
+    ring = np.stack([np.full_like(angle, 0.08), 0.02 * np.cos(angle), 0.2 + 0.02 * np.sin(angle)], 1)  # around the peg
+    direction = clear_approach(np.concatenate([post, peg]), ring)
+    assert direction[0] > 0.9, direction
+    resting = ring + [0.0, 0.0, 0.2]  # well above everything: lifting is clear
+    np.testing.assert_allclose(clear_approach(np.concatenate([post, peg]), resting), [0, 0, 1])
