@@ -22,14 +22,14 @@ format: setup
 up: setup
 	$(VENV)/bin/rndf up
 
-# Regenerate every figure in docs/RESULTS.md (long: about 30 minutes on 2 cores).
+# Regenerate every figure in docs/RESULTS.md (long: a few hours on 2 cores; `rndf eval --all`
+# without --force resumes an interrupted run).
 TASKS := mug_on_rack bowl_on_mug bottle_in_container
 results: setup
 	$(VENV)/bin/rndf report ndf --save docs/results/ndf.json
 	$(VENV)/bin/rndf report localize --problems 4 --save docs/results/localize.json
 	$(VENV)/bin/rndf eval-grasp --trials 10 --save docs/results/grasp.json
-	for t in $(TASKS); do $(VENV)/bin/rndf eval --task $$t --trials 10 --in-process --task-dir services/solver/rndf_solver/tasks --save docs/results/success_$$t.json || exit 1; done
-	$(VENV)/bin/rndf results
+	$(VENV)/bin/rndf eval --all --force --trials 10
 
 # Re-teach the shipped tasks (after the NDF weights change).
 tasks: setup

@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 import tomllib
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -64,6 +65,11 @@ class Child:
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
 
+    @property
+    def service(self) -> str:
+        """The service this process runs (replicas are named `<service>#<k>`)."""
+        return self.name.split("#")[0]
+
 
 def _resolve(command: list[str]) -> list[str]:
     """`python` means this interpreter; console scripts come from this interpreter's bin/."""
@@ -82,7 +88,12 @@ def _port_open(endpoint: str) -> bool:
 
 class Launcher:
     def __init__(
-        self, port: int | None = None, only: list[str] | None = None, log_dir: Path | None = None, extra_env: dict[str, str] | None = None
+        self,
+        port: int | None = None,
+        only: list[str] | None = None,
+        log_dir: Path | None = None,
+        extra_env: dict[str, str] | None = None,
+        replicas: dict[str, int] | None = None,
     ) -> None:
         spec = load_services(find_services_file())
         listen = spec["router"]["listen"]
@@ -96,9 +107,17 @@ class Launcher:
         unknown = set(names) - set(spec["services"])
         if unknown:
             raise ValueError(f"unknown service(s) {sorted(unknown)}; known: {sorted(spec['services'])}")
+        replicas = replicas or {}
+        if any(n < 1 for n in replicas.values()) or set(replicas) - set(names):
+            raise ValueError(f"replicas: counts >= 1 of started services, got {replicas}")
         self.children = [
-            Child(name, _resolve(spec["services"][name]["command"]), {**spec["services"][name].get("env", {}), **base_env})
+            Child(
+                name if k == 0 else f"{name}#{k + 1}",
+                _resolve(spec["services"][name]["command"]),
+                {**spec["services"][name].get("env", {}), **base_env},
+            )
             for name in names
+            for k in range(replicas.get(name, 1))
         ]
         for child in [self.router, *self.children]:
             if log_dir:
@@ -117,14 +136,17 @@ class Launcher:
         for child in self.children:
             child.start()
         self.session = open_session(SessionConfig(connect=(self.endpoint,)))
-        self.wait_live([c.name for c in self.children], timeout)
+        self.wait_live([c.service for c in self.children], timeout)
 
-    def wait_live(self, names: list[str], timeout: float) -> None:
+    def wait_live(self, services: list[str], timeout: float) -> None:
+        """Until as many instances of each service as listed are live (replicas count)."""
         deadline = time.monotonic() + timeout
-        missing = set(names)
+        wanted = Counter(services)
+        missing = set(wanted)
         while missing and time.monotonic() < deadline:
-            missing -= {service for service, _ in live_services(self.session, timeout=0.5)}
-            dead = [c.name for c in self.children if c.name in missing and not c.alive()]
+            live = Counter(service for service, _ in live_services(self.session, timeout=0.5))
+            missing = {s for s, n in wanted.items() if live[s] < n}
+            dead = [c.name for c in self.children if c.service in missing and not c.alive()]
             if dead:
                 log.warning("service(s) exited during start-up: %s (see their logs)", dead)
                 self.stop()

@@ -59,8 +59,87 @@ def render_table(figures: dict) -> str:
     return "\n".join(["| figure | value |", "|---|---|"] + [f"| {k} | {_fmt(v)} |" for k, v in flat.items()])
 
 
+# The paper's Table 1 (R-NDF, Simeonov et al. 2023; 100 trials, upright / arbitrary) and the best
+# published peer (Interaction Warping, Biza et al. 2023), beside ours; our target per cell.
+PAPER = {
+    ("bowl_on_mug", "upright"): {"R-NDF": 74, "Patch Match": 34, "Pose Regression": 35, "Interaction Warping": 88},
+    ("bowl_on_mug", "arbitrary"): {"R-NDF": 70, "Patch Match": 32, "Pose Regression": 6, "Interaction Warping": 88},
+    ("mug_on_rack", "upright"): {"R-NDF": 84, "Patch Match": 56, "Pose Regression": 13, "Interaction Warping": 83},
+    ("mug_on_rack", "arbitrary"): {"R-NDF": 75, "Patch Match": 44, "Pose Regression": 10, "Interaction Warping": 86},
+    ("bottle_in_container", "upright"): {"R-NDF": 80, "Patch Match": 44, "Pose Regression": 37.9, "Interaction Warping": 70},
+    ("bottle_in_container", "arbitrary"): {"R-NDF": 75, "Patch Match": 42, "Pose Regression": 12, "Interaction Warping": 83},
+}
+TARGET = {"upright": 95, "arbitrary": 92}
+
+
+def success_cells(results_dir: Path) -> dict[tuple[str, str], dict[str, dict]]:
+    """(task, setting) -> column ("rndf", "rndf no_ebm", "patch_match", "rndf 1 cam", ...) -> figures,
+    from every `rndf eval --save` record."""
+    cells: dict[tuple[str, str], dict[str, dict]] = {}
+    for path in sorted(results_dir.glob("success_*.json")):
+        f = json.loads(path.read_text())["figures"]
+        column = f.get("method", "rndf") + ("" if f.get("ablation", "none") == "none" else f" {f['ablation']}")
+        if f.get("cameras", 4) != 4:
+            column += f" {f['cameras']} cam"
+        cells.setdefault((f["task"], f["setting"]), {})[column] = f
+    return cells
+
+
+def success_table(results_dir: Path) -> str:
+    cells = success_cells(results_dir)
+    if not cells:
+        return ""
+    ours = sorted({c for cols in cells.values() for c in cols}, key=lambda c: (c != "rndf", c))
+    paper = list(next(iter(PAPER.values())))
+    head = ["task", "setting", *[f"{c} (ours)" for c in ours], *[f"{p} (paper)" for p in paper], "target"]
+    lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
+    for (task, setting), cols in sorted(cells.items()):
+        mine = [f"{100 * cols[c]['success_rate']:.0f} ({cols[c]['trials']})" if c in cols else "" for c in ours]
+        theirs = [_fmt(PAPER.get((task, setting), {}).get(p, "")) for p in paper]
+        lines.append("| " + " | ".join([task, setting, *mine, *theirs, str(TARGET[setting])]) + " |")
+    return (
+        "\n## Success table (ours beside the paper's)\n\nSuccess in % (trials in brackets), from every "
+        "`rndf eval --save docs/results/success_*.json` record below; the paper's figures are over 100 trials.\n\n"
+        + "\n".join(lines)
+        + "\n"
+        + ("\n![success](results/success.png)\n" if (results_dir / "success.png").exists() else "")
+    )
+
+
+def plot_success(results_dir: Path) -> Path | None:
+    """docs/results/success.png: our columns and the paper's R-NDF per task and setting."""
+    cells = success_cells(results_dir)
+    if not cells:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    keys = sorted(cells)
+    ours = sorted({c for cols in cells.values() for c in cols}, key=lambda c: (c != "rndf", c))
+    series = {f"{c} (ours)": [100 * cells[k][c]["success_rate"] if c in cells[k] else np.nan for k in keys] for c in ours}
+    series["R-NDF (paper)"] = [PAPER.get(k, {}).get("R-NDF", np.nan) for k in keys]
+    fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(keys)), 3.8))
+    width = 0.8 / len(series)
+    for i, (name, values) in enumerate(series.items()):
+        ax.bar(np.arange(len(keys)) + i * width, values, width, label=name)
+    ax.plot(np.arange(len(keys)) + 0.4 - width / 2, [TARGET[s] for _, s in keys], "k_", markersize=30, label="target")
+    ax.set_xticks(np.arange(len(keys)) + 0.4 - width / 2, [f"{t}\n{s}" for t, s in keys], fontsize=8)
+    ax.set(ylabel="success %", ylim=(0, 100), title="Relation success on unseen instances")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    out = results_dir / "success.png"
+    tmp = out.with_name("success.tmp.png")
+    fig.savefig(tmp, dpi=100)
+    os.replace(tmp, out)
+    plt.close(fig)
+    return out
+
+
 def render(results_dir: Path) -> str:
-    parts = [HEADER]
+    parts = [HEADER, success_table(results_dir)]
     for path in sorted(results_dir.glob("*.json")):
         rec = json.loads(path.read_text())
         parts.append(f"\n## {rec['title']}\n\n`{rec['command']}` — {rec['date']}\n")

@@ -89,3 +89,35 @@ def soak(
         garbage = _malformed(client.session, malformed)
         healthy = {s: call(client.session, keys.health(s), HealthRequest(), HealthReply, 10).ok for s in keys.SERVICES}
     return {"solves": load, "malformed": garbage, "healthy_after": healthy}
+
+
+def throughput(
+    task: str, clouds: dict[str, np.ndarray], replicas: tuple[int, ...] = (1, 2), clients: tuple[int, ...] = (1, 4, 8), solves: int = 2
+) -> dict:
+    """Solves per second through RelationClient over Zenoh with 1, 4, 8 concurrent clients, each
+    against a fresh local stack (descriptor + solver) with 1 and 2 descriptor replicas."""
+    import socket
+    import tempfile
+    from pathlib import Path
+
+    from rndf_client.launcher import Launcher
+
+    rows = []
+    for n in replicas:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        launcher = Launcher(
+            port=port, only=["descriptor", "solver"], replicas={"descriptor": n}, log_dir=Path(tempfile.mkdtemp(prefix="rndf-tp-"))
+        )
+        launcher.start()
+        try:
+            config = SessionConfig(connect=(launcher.endpoint,))
+            for c in clients:
+                start = time.perf_counter()
+                load = _load(config, task, clouds, c, solves, time.monotonic() + 3600)
+                wall = time.perf_counter() - start
+                rows.append({"descriptor_replicas": n, "clients": c, "solves_per_s": load["answered"] / wall, **load})
+        finally:
+            launcher.stop()
+    return {"task": task, "solves_per_client": solves, "rows": rows}

@@ -86,6 +86,15 @@ def _in_process_solver(args: argparse.Namespace):
 
 
 def _eval(args: argparse.Namespace) -> int:
+    if args.all:
+        return _eval_all(args)
+    if not args.task:
+        raise SystemExit("rndf eval: --task is required (or --all)")
+    _save_eval(args, _run_eval(args))
+    return 0
+
+
+def _run_eval(args: argparse.Namespace) -> dict:
     from rndf_sim.evaluate import run_trials
 
     if not args.in_process and (args.method != "rndf" or args.ablation):
@@ -110,11 +119,15 @@ def _eval(args: argparse.Namespace) -> int:
         finally:
             session.close()
     result.update(method=args.method, ablation=args.ablation or "none", cameras=args.cameras)
+    return result
+
+
+def _save_eval(args: argparse.Namespace, result: dict) -> None:
     from collections import Counter
 
     summary = {k: v for k, v in result.items() if k != "outcomes"}
     summary["reasons"] = dict(Counter(o["reason"] for o in result["outcomes"]))
-    print(json.dumps(result if args.json else summary))
+    print(json.dumps(result if args.json else summary), flush=True)
     if args.save:
         from rndf_client.results import save_record
 
@@ -122,8 +135,38 @@ def _eval(args: argparse.Namespace) -> int:
             args.save,
             f"Success: {args.task} ({args.setting}, {args.method}{', ' + args.ablation if args.ablation else ''}, {args.cameras} cameras)",
             summary,
-            "Unseen (test-split) instances; judged by contact after 2 s, upright within 15 deg (bowl, bottle), no deep contact, flip test for resting relations.",
+            "Unseen (test-split) instances; judged by contact after 2 s, upright within 15 deg (bowl, bottle), no deep contact, flip test for resting relations. placement error: B's relation point to A's before physics.",
         )
+
+
+# `rndf eval --all`: every cell of the report, most telling first; each cell's record is kept, so a
+# rerun resumes where an interrupted one stopped (--force recomputes)
+ALL_CELLS = (
+    [("upright", "rndf", "", 4)]
+    + [("upright", "rndf", "no_ebm", 4), ("upright", "patch_match", "", 4), ("arbitrary", "rndf", "", 4)]
+    + [("upright", "rndf", "", 1), ("upright", "rndf", "single_demo", 4), ("upright", "rndf", "no_alignment", 4)]
+)
+
+
+def _eval_all(args: argparse.Namespace) -> int:
+    import copy
+
+    from rndf_client.results import plot_success, write_results
+    from rndf_sim.task_table import RELATIONS
+
+    out = Path(args.results_dir)
+    for setting, method, ablation, cameras in ALL_CELLS:
+        for task in RELATIONS:
+            name = f"success_{task}_{setting}_{method}" + (f"_{ablation}" if ablation else "") + ("" if cameras == 4 else f"_{cameras}cam")
+            path = out / f"{name}.json"
+            if path.exists() and not args.force:
+                continue
+            cell = copy.copy(args)
+            cell.task, cell.setting, cell.method, cell.ablation, cell.cameras = task, setting, method, ablation, cameras
+            cell.in_process, cell.save, cell.json = True, str(path), False
+            _save_eval(cell, _run_eval(cell))
+    plot_success(out)
+    print(write_results(out, Path(args.results_out)))
     return 0
 
 
@@ -157,6 +200,13 @@ def _bench(args: argparse.Namespace) -> int:
     from rndf_sim.bench import bench
 
     figures = bench(args.task, args.trials, args.seed, args.task_dir, args.device)
+    if args.throughput:  # end to end through RelationClient over Zenoh, 1 and 2 descriptor replicas
+        from rndf_client.soak import throughput
+        from rndf_protocol.demos import load_demos
+        from rndf_solver.core import SHIPPED_DEMOS
+
+        demo = load_demos(SHIPPED_DEMOS / args.task)[2][0]
+        figures["throughput"] = throughput(args.task, {"A": demo.cloud_A, "B": demo.cloud_B}, solves=args.throughput_solves)
     _emit(
         figures,
         args.save,
@@ -199,7 +249,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     dm.add_argument("--seed", type=int, default=0)
     dm.set_defaults(func=_demos)
     ev = sub.add_parser("eval", help="success over simulated trials on unseen instances")
-    ev.add_argument("--task", required=True, choices=list(TASKS))
+    ev.add_argument("--task", default=None, choices=list(TASKS))
     ev.add_argument("--setting", default="upright", choices=["upright", "arbitrary"])
     ev.add_argument("--trials", type=int, default=10)
     ev.add_argument("--seed", type=int, default=0)
@@ -210,6 +260,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     ev.add_argument("--task-dir", default="~/.local/share/rndf/tasks", help="with --in-process: taught tasks")
     ev.add_argument("--method", default="rndf", choices=["rndf", "patch_match"], help="with --in-process: R-NDF or a baseline")
     ev.add_argument("--ablation", default="", choices=["", "no_ebm", "single_demo", "no_alignment"], help="with --in-process")
+    ev.add_argument("--all", action="store_true", help="every cell of the report (resumable), then success.png and RESULTS.md")
+    ev.add_argument("--force", action="store_true", help="with --all: recompute cells that already have a record")
+    ev.add_argument("--results-dir", default="docs/results")
+    ev.add_argument("--results-out", default="docs/RESULTS.md")
     ev.set_defaults(func=_eval)
     ge = sub.add_parser("eval-grasp", help="grasp success in simulation (grasp + planner cores in-process)")
     ge.add_argument("--categories", nargs="+", default=["mug", "bowl", "bottle"])
@@ -228,6 +282,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     be.add_argument("--seed", type=int, default=0)
     be.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"])
     be.add_argument("--task-dir", default="", help="taught tasks (default: the shipped ones)")
+    be.add_argument("--throughput", action="store_true", help="also solves/s over Zenoh: 1, 4, 8 clients x 1, 2 descriptor replicas")
+    be.add_argument("--throughput-solves", type=int, default=2, help="solves per client in each throughput cell")
     be.add_argument("--json", action="store_true", help="(the output is always JSON)")
     be.add_argument("--save", default=None)
     be.set_defaults(func=_bench)

@@ -1,0 +1,33 @@
+"""RESULTS.md is rendered from the records: the success table puts our cells beside the paper's."""
+
+from __future__ import annotations
+
+import json
+
+from rndf_client.results import plot_success, render, save_record
+
+
+def _cell(tmp_path, name, **figures):
+    base = {"task": "bowl_on_mug", "setting": "upright", "trials": 10, "seed": 0, "method": "rndf", "ablation": "none", "cameras": 4}
+    save_record(tmp_path / f"{name}.json", name, {**base, **figures})
+
+
+def test_success_table_sets_ours_beside_the_paper(tmp_path):
+    _cell(tmp_path, "success_a", success_rate=0.6)
+    _cell(tmp_path, "success_b", success_rate=0.4, ablation="no_ebm")
+    _cell(tmp_path, "success_c", success_rate=0.3, setting="arbitrary", method="patch_match")
+    text = render(tmp_path)
+    row = next(line for line in text.splitlines() if line.startswith("| bowl_on_mug | upright"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    header = next(line for line in text.splitlines() if line.startswith("| task | setting"))
+    columns = [c.strip() for c in header.strip("|").split("|")]
+    assert dict(zip(columns, cells, strict=True))["rndf (ours)"] == "60 (10)"
+    assert dict(zip(columns, cells, strict=True))["rndf no_ebm (ours)"] == "40 (10)"
+    assert dict(zip(columns, cells, strict=True))["R-NDF (paper)"] == "74"
+    assert dict(zip(columns, cells, strict=True))["target"] == "95"
+    arbitrary = next(line for line in text.splitlines() if line.startswith("| bowl_on_mug | arbitrary"))
+    assert "30 (10)" in arbitrary and "| 70 |" in arbitrary
+    png = plot_success(tmp_path)
+    assert png is not None and png.stat().st_size > 5000
+    assert "![success](results/success.png)" in render(tmp_path)
+    assert json.loads((tmp_path / "success_a.json").read_text())["command"].startswith("rndf ")
