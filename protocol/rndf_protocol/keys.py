@@ -8,7 +8,7 @@ SERVICES: tuple[str, ...] = ("perception", "descriptor", "solver", "grasp", "pla
 VERBS: dict[str, tuple[str, ...]] = {
     "perception": ("segment",),
     "descriptor": ("encode", "descriptors", "localize", "train_energy", "refine"),
-    "solver": ("solve", "teach", "tasks"),
+    "solver": ("solve", "teach", "tasks", "sequence"),
     "grasp": ("propose",),
     "planner": ("plan", "execute"),
     "sim": ("reset", "capture", "robot_state", "follow", "judge"),

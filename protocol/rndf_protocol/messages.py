@@ -208,6 +208,7 @@ class SolveRequest:
     request_id: str = ""
     grasp: Pose | None = None  # gripper pose on B; when given, the reply has the place pose
     solutions: int = 3
+    place_frame: Pose | None = None  # for a task taught against a fixed frame (no A): where that frame goes
 
 
 @dataclass
@@ -244,6 +245,35 @@ class TeachReply:
 @dataclass
 class TasksRequest:
     pass
+
+
+@dataclass
+class SequenceStep:
+    """One relation of a sequence: the named objects playing A and B (A empty for a task taught
+    against a fixed frame, which then needs `place_frame`)."""
+
+    task: str
+    B: str
+    A: str = ""
+    place_frame: Pose | None = None
+
+
+@dataclass
+class SequenceRequest:
+    """Relations solved in order from the initial clouds: each step sees the objects where the
+    earlier steps put them."""
+
+    steps: list[SequenceStep]
+    clouds: dict[str, np.ndarray] = field(metadata=array(None, 3))  # object name -> initial cloud
+    frame: str = "world"
+    request_id: str = ""
+
+
+@dataclass
+class SequenceReply:
+    transforms: dict[str, Pose]  # every moved object: initial -> final pose, composed over the steps
+    steps: list[SolveReply]
+    request_id: str = ""
 
 
 @dataclass
@@ -410,6 +440,7 @@ REQUEST_TYPES: dict[str, type] = {
     "solver/solve": SolveRequest,
     "solver/teach": TeachRequest,
     "solver/tasks": TasksRequest,
+    "solver/sequence": SequenceRequest,
     "grasp/propose": GraspRequest,
     "planner/plan": PlanRequest,
     "planner/execute": ExecuteRequest,

@@ -12,7 +12,9 @@ Training (per task, from its demos) is by unrolled gradient descent: B's final c
 away by a random rigid perturbation (up to 5 cm, 15 deg about B's centroid), `unroll` descent
 steps with learned step sizes are taken on E, and the loss is the Chamfer distance between the
 refined and the demonstrated cloud, so a symmetric B (a bowl turned about its axis) is not
-penalised. Clouds are augmented every step: skew (a random near-identity linear map applied to
+penalised. A ranking term (the demonstrated pose scored below one turned by up to 180 deg, by a
+margin) lets the energy also choose among a search's candidates: descent alone never sees an
+upside-down bowl and scored one no worse than the right one. Clouds are augmented every step: skew (a random near-identity linear map applied to
 the pair), per-point noise, and occlusion (points behind a random plane dropped).
 """
 
@@ -45,6 +47,8 @@ class EnergyConfig:
     skew: float = 0.05
     occlusion: float = 0.3  # at most this fraction of a cloud is cut away
     augmentations: int = 8  # augmented copies of each demo, encoded once
+    ranking: float = 0.01  # weight (per mm of Chamfer) of the ranking term against gross errors
+    margin: float = 1.0
     refine_steps: int = 40
     seed: int = 0
 
@@ -164,9 +168,9 @@ def _augment(A: np.ndarray, B: np.ndarray, cfg: EnergyConfig, rng: np.random.Gen
     return out[0], out[1]
 
 
-def _perturbation(cfg: EnergyConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def _perturbation(cfg: EnergyConfig, rng: np.random.Generator, max_angle_deg: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     axis = Rotation.random(random_state=rng).apply([0, 0, 1.0])
-    R = Rotation.from_rotvec(axis * np.deg2rad(rng.uniform(0, cfg.max_angle_deg))).as_matrix()
+    R = Rotation.from_rotvec(axis * np.deg2rad(rng.uniform(0, max_angle_deg or cfg.max_angle_deg))).as_matrix()
     direction = rng.normal(size=3)
     return R, direction / np.linalg.norm(direction) * rng.uniform(0, cfg.max_shift_m)
 
@@ -202,8 +206,8 @@ def train_energy(
             desc_B = model_B.descriptors(latent_B, pts_B[None])[0]
         return Term(model_A, latent_A, energy, desc_B), pts_B
 
-    def perturbed(pts_B: Tensor, rng: np.random.Generator) -> Tensor:
-        R, t = _perturbation(cfg, rng)
+    def perturbed(pts_B: Tensor, rng: np.random.Generator, max_angle_deg: float | None = None) -> Tensor:
+        R, t = _perturbation(cfg, rng, max_angle_deg)
         pts = pts_B.cpu().numpy()
         c = pts.mean(0)
         return torch.from_numpy(((pts - c) @ R.T + c + t).astype(np.float32)).to(pts_B.device)
@@ -225,20 +229,29 @@ def train_energy(
         for _ in range(cfg.batch):
             term, truth = pool[int(rng.integers(len(pool)))]
             loss = loss + run(term, truth, perturbed(truth, rng), cfg.unroll, True) / cfg.batch
+            # ranking: the demonstrated pose must score below a grossly wrong one (a B turned far,
+            # e.g. upside down), so candidates of a multi-start search are told apart
+            wrong = perturbed(truth, rng, max_angle_deg=180.0)
+            pair = total_energy([term], torch.stack([truth, wrong]), 0.0)
+            loss = loss + cfg.ranking * torch.nn.functional.softplus(pair[0] - pair[1] + cfg.margin) / cfg.batch
         opt.zero_grad()
         loss.backward()
         opt.step()
     check = np.random.default_rng(cfg.seed + 1)
-    before, after = [], []
+    before, after, ranked = [], [], []
     for k in range(16):
         term, truth = held_out[k % len(held_out)]
         start = perturbed(truth, check)
         before.append(float(_chamfer(start[None], truth[None])[0]))
         after.append(float(run(term, truth, start, cfg.refine_steps, False).detach()))
+        with torch.no_grad():
+            pair = total_energy([term], torch.stack([truth, perturbed(truth, check, max_angle_deg=180.0)]), 0.0)
+        ranked.append(float(pair[0] < pair[1]))
     energy.eval()
     return energy, {
         "chamfer_perturbed_mm": 1000 * float(np.mean(before)),
         "chamfer_refined_mm": 1000 * float(np.mean(after)),
+        "ranks_truth_first": float(np.mean(ranked)),  # demonstrated pose below a grossly wrong one
         "train_s": time.time() - started,
     }
 

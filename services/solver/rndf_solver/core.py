@@ -7,8 +7,22 @@ from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from rndf_protocol.errors import InvalidArgument
-from rndf_protocol.messages import PlacePose, Pose, SolveReply, SolveRequest, TaskInfo, TasksReply, TasksRequest, TeachReply, TeachRequest
+from rndf_protocol.messages import (
+    PlacePose,
+    Pose,
+    SequenceReply,
+    SequenceRequest,
+    SolveReply,
+    SolveRequest,
+    TaskInfo,
+    TasksReply,
+    TasksRequest,
+    TeachReply,
+    TeachRequest,
+)
 from rndf_solver.backend import DescriptorBackend
 from rndf_solver.relational import SolveConfig, TeachConfig, solve, teach
 from rndf_solver.taskfile import TaskRegistry, load_task, save_task
@@ -35,7 +49,8 @@ class SolverCore:
         task = self.registry.get(req.task)
         if req.solutions < 1:
             raise InvalidArgument(f"solutions: must be at least 1, got {req.solutions}")
-        reply = solve(task, req.clouds, self.backend, replace(self.solve_cfg, solutions=req.solutions))
+        frame = req.place_frame.matrix if req.place_frame is not None else None
+        reply = solve(task, req.clouds, self.backend, replace(self.solve_cfg, solutions=req.solutions), frame)
         if reply.model_version != task.model_version:
             raise InvalidArgument(
                 f"task {req.task!r} was taught with {task.model_version}, the descriptor service runs {reply.model_version}: re-teach it"
@@ -50,6 +65,34 @@ class SolverCore:
                 )
             )
         return reply
+
+    def sequence(self, req: SequenceRequest) -> SequenceReply:
+        """Each step solved on the clouds as the earlier steps left them; transforms composed."""
+        if not req.steps:
+            raise InvalidArgument("steps: at least one relation is needed")
+        clouds = dict(req.clouds)
+        moved: dict[str, np.ndarray] = {}
+        replies = []
+        for i, step in enumerate(req.steps):
+            roles = {"B": step.B, **({"A": step.A} if step.A else {})}
+            unknown = [name for name in roles.values() if name not in clouds]
+            if unknown:
+                raise InvalidArgument(f"steps[{i}]: no cloud named {unknown[0]!r}; clouds: {', '.join(sorted(clouds))}")
+            if step.A == step.B:
+                raise InvalidArgument(f"steps[{i}]: A and B must be different objects")
+            sub = SolveRequest(
+                step.task,
+                {role: clouds[name] for role, name in roles.items()},
+                req.frame,
+                f"{req.request_id}/{i}",
+                place_frame=step.place_frame,
+            )
+            reply = self.solve(sub)
+            T = reply.T_B.matrix
+            clouds[step.B] = clouds[step.B] @ T[:3, :3].T + T[:3, 3]
+            moved[step.B] = T @ moved.get(step.B, np.eye(4))
+            replies.append(reply)
+        return SequenceReply({name: Pose(T, req.frame) for name, T in moved.items()}, replies, req.request_id)
 
     def teach(self, req: TeachRequest, cfg: TeachConfig = TeachConfig()) -> TeachReply:
         if not req.task.replace("_", "").isalnum():

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from rndf_protocol import encode, keys
 from rndf_protocol.config import load_service_config
-from rndf_protocol.messages import PlacePose, SolveRequest, TasksRequest, TeachRequest
+from rndf_protocol.messages import PlacePose, SequenceRequest, SolveRequest, TasksRequest, TeachRequest
 from rndf_protocol.transport import ServiceRuntime
 from rndf_solver import __version__
 from rndf_solver.backend import ZenohDescriptor
@@ -36,6 +36,7 @@ def main(argv: list[str] | None = None) -> None:
     runtime.serve("solve", SolveRequest, core.solve)
     runtime.serve("teach", TeachRequest, core.teach)
     runtime.serve("tasks", TasksRequest, core.tasks)
+    runtime.serve("sequence", SequenceRequest, core.sequence)
     runtime.run_forever()
 
 

@@ -78,13 +78,32 @@ def _final_B(demo: Demo) -> np.ndarray:
     return _apply(demo.T_B.matrix, demo.cloud_B)
 
 
+def teach_frame(name: str, category: str, demos: list[Demo], backend: DescriptorBackend, cfg: TeachConfig = TeachConfig()) -> CompiledTask:
+    """A relation of B to a fixed frame instead of to an object A (e.g. upright on the table):
+    every demo's keypoint is that frame's origin (axes: the demo's world axes), B is described
+    there in its final pose; solving needs where the frame goes (`place_frame`)."""
+    rng = np.random.default_rng(cfg.seed)
+    X = rng.normal(0.0, cfg.query_spread_m, (cfg.query_points, 3))
+    described = []
+    for i, d in enumerate(demos):
+        if d.keypoint is None:
+            raise InvalidArgument(f"demos[{i}].keypoint: every demo of a frame task needs its frame's origin")
+        reply = backend.descriptors(DescriptorsRequest(category, _final_B(d), d.keypoint + X))
+        described.append((reply.descriptors, reply.model_version))
+    target_B = np.mean([desc for desc, _ in described], axis=0)
+    empty = np.zeros((0, target_B.shape[1]), np.float32)
+    return CompiledTask(name, {"B": category}, X, empty, target_B, described[0][1], time.time(), len(demos))
+
+
 def teach(
     name: str, categories: dict[str, str], demos: list[Demo], backend: DescriptorBackend, cfg: TeachConfig = TeachConfig()
 ) -> CompiledTask:
-    if sorted(categories) != ["A", "B"]:
-        raise InvalidArgument("categories: expected roles A and B")
     if not demos:
         raise InvalidArgument("demos: at least one demonstration is needed")
+    if sorted(categories) == ["B"]:
+        return teach_frame(name, categories["B"], demos, backend, cfg)
+    if sorted(categories) != ["A", "B"]:
+        raise InvalidArgument("categories: expected roles A and B (or B alone, for a relation to a fixed frame)")
     labelled = [i for i, d in enumerate(demos) if d.keypoint is not None]
     if not labelled:
         raise InvalidArgument("demos: one demo must carry the labelled keypoint x_AB")
@@ -122,22 +141,36 @@ def teach(
     return task
 
 
-def solve(task: CompiledTask, clouds: dict[str, np.ndarray], backend: DescriptorBackend, cfg: SolveConfig = SolveConfig()) -> SolveReply:
-    missing = {"A", "B"} - set(clouds)
+def solve(
+    task: CompiledTask,
+    clouds: dict[str, np.ndarray],
+    backend: DescriptorBackend,
+    cfg: SolveConfig = SolveConfig(),
+    place_frame: np.ndarray | None = None,
+) -> SolveReply:
+    has_A = "A" in task.categories
+    missing = ({"A", "B"} if has_A else {"B"}) - set(clouds)
     if missing:
-        raise InvalidArgument(f"clouds: missing {sorted(missing)}; give the clouds of A and B")
+        raise InvalidArgument(f"clouds: missing {sorted(missing)}; give the clouds of {' and '.join(sorted(task.categories))}")
     timings: dict[str, float] = {}
-    start = time.perf_counter()
-    stage_A = backend.localize(LocalizeRequest(task.categories["A"], clouds["A"], task.query_points, task.target_A, seed=cfg.seed))
-    timings["stage_A_s"] = time.perf_counter() - start
-    world_points = _apply(stage_A.poses[0], task.query_points)
+    scores: dict[str, float] = {}
+    if has_A:
+        start = time.perf_counter()
+        stage_A = backend.localize(LocalizeRequest(task.categories["A"], clouds["A"], task.query_points, task.target_A, seed=cfg.seed))
+        timings["stage_A_s"] = time.perf_counter() - start
+        world_points = _apply(stage_A.poses[0], task.query_points)
+        scores["stage_A_loss"] = float(stage_A.losses[0])
+    elif place_frame is None:
+        raise InvalidArgument(f"place_frame: task {task.name!r} relates B to a fixed frame; say where that frame goes")
+    else:
+        world_points = _apply(place_frame, task.query_points)
     start = time.perf_counter()
     stage_B = backend.localize(LocalizeRequest(task.categories["B"], clouds["B"], world_points, task.target_B, seed=cfg.seed + 1))
     timings["stage_B_s"] = time.perf_counter() - start
     candidates = np.linalg.inv(stage_B.poses)
-    scores = {"stage_A_loss": float(stage_A.losses[0]), "stage_B_loss": float(stage_B.losses[0])}
+    scores["stage_B_loss"] = float(stage_B.losses[0])
     ranking = stage_B.losses
-    if cfg.refine and (len(task.energy) or cfg.collision_weight > 0):
+    if has_A and cfg.refine and (len(task.energy) or cfg.collision_weight > 0):
         start = time.perf_counter()
         energy = task.energy if len(task.energy) else None
         refined = backend.refine(
@@ -153,5 +186,5 @@ def solve(task: CompiledTask, clouds: dict[str, np.ndarray], backend: Descriptor
         candidates, ranking = refined.poses, refined.energies
         scores["energy"] = float(ranking[0])
     ranked = [Solution(Pose(T), float(score)) for T, score in zip(candidates[: cfg.solutions], ranking[: cfg.solutions], strict=True)]
-    model_version = pair_version(stage_A.model_version, stage_B.model_version)
+    model_version = pair_version(stage_A.model_version, stage_B.model_version) if has_A else stage_B.model_version
     return SolveReply(ranked[0].T_B, ranked, scores, timings, task.version, model_version)

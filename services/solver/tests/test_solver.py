@@ -85,3 +85,37 @@ def test_corrupted_task_file_is_detected_and_never_used(taught, tmp_path):
         load_task(path)
     listed = {t.name: t.version for t in SolverCore(None, tmp_path).tasks(TasksRequest()).tasks}
     assert listed["bowl_small"].startswith("unusable")
+
+
+def test_sequence_stands_the_mug_up_then_puts_the_bowl_on_it(taught):
+    """A relation to a fixed frame (the mug upright on the table at a spot), then bowl on mug on
+    the mug as the first step left it: transforms composed from the initial clouds."""
+    from rndf_protocol.messages import SequenceRequest, SequenceStep
+    from rndf_solver.commands import upright_demos
+
+    core, demos = taught
+    cats = {"A": "mug", "B": "bowl"}
+    core.teach(TeachRequest("mug_upright", {"B": cats["A"]}, upright_demos(demos[:3], "A")), TeachConfig(query_points=128))
+    demo = demos[0]
+    mug, bowl = demo.cloud_A, demo.cloud_B
+    spot = np.eye(4)
+    spot[:3, 3] = [mug[:, 0].mean() + 0.05, mug[:, 1].mean(), mug[:, 2].min()]  # 5 cm along x from where it stands
+    reply = core.sequence(
+        SequenceRequest(
+            [SequenceStep("mug_upright", B="mug", place_frame=Pose(spot)), SequenceStep("bowl_small", B="bowl", A="mug")],
+            {"mug": mug, "bowl": bowl},
+            request_id="seq",
+        )
+    )
+    assert set(reply.transforms) == {"mug", "bowl"} and len(reply.steps) == 2 and reply.request_id == "seq"
+    T_mug, T_bowl = reply.transforms["mug"].matrix, reply.transforms["bowl"].matrix
+    moved_mug = mug @ T_mug[:3, :3].T + T_mug[:3, 3]
+    assert abs(moved_mug[:, 0].mean() - spot[0, 3]) < 0.02 and abs(moved_mug[:, 2].min() - spot[2, 3]) < 0.015
+    assert T_mug[2, 2] > np.cos(np.radians(15)), "the mug no longer stands upright"
+    moved_bowl = bowl @ T_bowl[:3, :3].T + T_bowl[:3, 3]
+    assert np.linalg.norm(moved_bowl[:, :2].mean(0) - moved_mug[:, :2].mean(0)) < 0.03, "the bowl is not over the moved mug"
+    assert moved_bowl[:, 2].mean() > moved_mug[:, 2].mean()
+    with pytest.raises(InvalidArgument, match="place_frame"):
+        core.solve(SolveRequest("mug_upright", {"B": mug}))
+    with pytest.raises(InvalidArgument, match="no cloud named 'cup'"):
+        core.sequence(SequenceRequest([SequenceStep("bowl_small", B="bowl", A="cup")], {"bowl": bowl}))
