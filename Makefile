@@ -34,3 +34,4 @@ results: setup
 # Re-teach the shipped tasks (after the NDF weights change).
 tasks: setup
 	for t in $(TASKS); do $(VENV)/bin/rndf teach --demos services/solver/rndf_solver/demos/$$t --out services/solver/rndf_solver/tasks || exit 1; done
+	$(VENV)/bin/rndf teach --demos services/solver/rndf_solver/demos/bowl_on_mug --upright-role A --out services/solver/rndf_solver/tasks

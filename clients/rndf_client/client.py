@@ -24,6 +24,9 @@ from rndf_protocol.messages import (
     PlacePose,
     Pose,
     SegmentReply,
+    SequenceReply,
+    SequenceRequest,
+    SequenceStep,
     SolveReply,
     SolveRequest,
     TaskInfo,
@@ -79,12 +82,21 @@ class RelationClient:
         grasp: np.ndarray | Pose | None = None,
         solutions: int = 3,
         timeout: float | None = None,
+        place_frame: np.ndarray | Pose | None = None,
     ) -> SolveReply:
-        """T_B that puts B into the task's relation with A, ranked alternatives, scores, versions."""
+        """T_B that puts B into the task's relation with A, ranked alternatives, scores, versions.
+        A task related to a fixed frame (e.g. `mug_upright`) takes `place_frame` instead of A."""
         if grasp is not None and not isinstance(grasp, Pose):
             grasp = Pose(np.asarray(grasp, dtype=np.float64))
-        req = SolveRequest(task, _clouds(pcs), request_id=uuid.uuid4().hex, grasp=grasp, solutions=solutions)
+        if place_frame is not None and not isinstance(place_frame, Pose):
+            place_frame = Pose(np.asarray(place_frame, dtype=np.float64))
+        req = SolveRequest(task, _clouds(pcs), request_id=uuid.uuid4().hex, grasp=grasp, solutions=solutions, place_frame=place_frame)
         return call(self.session, keys.verb("solver", "solve"), req, SolveReply, timeout or self.timeout)
+
+    def sequence(self, steps: list[SequenceStep], clouds: dict[str, np.ndarray], timeout: float | None = None) -> SequenceReply:
+        """Relations in order from the initial clouds (named objects); each object's composed transform."""
+        req = SequenceRequest(steps, {k: np.asarray(v) for k, v in clouds.items()}, request_id=uuid.uuid4().hex)
+        return call(self.session, keys.verb("solver", "sequence"), req, SequenceReply, timeout or 4 * self.timeout)
 
     def teach(self, task: str, categories: dict[str, str], demos: list[Demo], timeout: float = 900.0) -> TeachReply:
         return call(self.session, keys.verb("solver", "teach"), TeachRequest(task, categories, demos), TeachReply, timeout)
@@ -122,6 +134,9 @@ class AsyncRelationClient:
 
     async def solve(self, task: str, pcs: dict[str, np.ndarray] | SegmentReply, **kwargs: Any) -> SolveReply:
         return await asyncio.to_thread(self._client.solve, task, pcs, **kwargs)
+
+    async def sequence(self, steps: list[SequenceStep], clouds: dict[str, np.ndarray], **kwargs: Any) -> SequenceReply:
+        return await asyncio.to_thread(self._client.sequence, steps, clouds, **kwargs)
 
     async def tasks(self) -> list[TaskInfo]:
         return await asyncio.to_thread(self._client.tasks)

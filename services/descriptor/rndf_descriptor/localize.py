@@ -35,6 +35,7 @@ class LocalizeConfig:
     steps: int = 120
     lr: float = 2e-2
     patience: int = 15  # early stop after this many steps without a 1e-4 relative improvement
+    upright_starts: float = 0.5  # fraction of starts turned about z only: objects mostly stand upright
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -43,11 +44,13 @@ class LocalizeConfig:
                 raise ValueError(f"LocalizeConfig.{name}: must be at least 1, got {getattr(self, name)}")
         if self.screen_starts < 0 or self.lr <= 0:
             raise ValueError("LocalizeConfig.screen_starts must be >= 0 and lr > 0")
+        if not 0.0 <= self.upright_starts <= 1.0:
+            raise ValueError(f"LocalizeConfig.upright_starts: a fraction in [0, 1], got {self.upright_starts}")
 
     @classmethod
     def reference(cls) -> LocalizeConfig:
         """The reference R-NDF settings: 10 random starts, 500 points, 650 Adam steps, lr 1e-2."""
-        return cls(screen_starts=0, refine_starts=10, refine_points=500, steps=650, lr=1e-2, patience=650)
+        return cls(screen_starts=0, refine_starts=10, refine_points=500, steps=650, lr=1e-2, patience=650, upright_starts=0.0)
 
 
 @dataclass
@@ -79,9 +82,11 @@ def _descriptor_loss(model: NDF, latent: Latent, points: Tensor, target: Tensor)
 
 
 def _initial_poses(
-    cloud: np.ndarray, query_centre: np.ndarray, n: int, rng: np.random.Generator, reference: np.ndarray | None
+    cloud: np.ndarray, query_centre: np.ndarray, n: int, rng: np.random.Generator, reference: np.ndarray | None, upright: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Start rotations (n, 3, 3) and translations (n, 3)."""
+    """Start rotations (n, 3, 3) and translations (n, 3): a fraction `upright` of the rotations
+    turn about z only (the query frame and the object both upright, as on a table), the rest
+    are uniform over SO(3) (any pose)."""
     if reference is not None:
         # near a given pose: small rotations and shifts around it, the first start exactly on it
         noise = Rotation.from_rotvec(rng.normal(0, 0.25, (n, 3)))
@@ -91,6 +96,8 @@ def _initial_poses(
         t[0] = reference[:3, 3]
         return R, t
     R = Rotation.random(n, random_state=rng).as_matrix()
+    n_up = round(upright * n)
+    R[:n_up] = Rotation.from_euler("z", rng.uniform(0, 2 * np.pi, (n_up, 1))).as_matrix()
     lo, hi = cloud.min(0), cloud.max(0)
     spot = rng.uniform(lo, hi, (n, 3)) * 0.5 + cloud.mean(0) * 0.5
     t = spot - R @ query_centre
@@ -116,7 +123,7 @@ def localize(
     query_centre = query_points.mean(0)
     start = time.perf_counter()
     n_candidates = max(cfg.screen_starts, cfg.refine_starts)
-    R0, t0 = _initial_poses(cloud, query_centre, n_candidates, rng, reference)
+    R0, t0 = _initial_poses(cloud, query_centre, n_candidates, rng, reference, cfg.upright_starts)
     if cfg.screen_starts > 0 and cfg.screen_starts > cfg.refine_starts:
         idx = rng.choice(len(X), min(cfg.screen_points, len(X)), replace=False)
         Rt = torch.as_tensor(R0, dtype=torch.float32, device=device)

@@ -83,6 +83,18 @@ def test_localize_recovers_a_known_rigid_motion(core):
     assert reply.losses[0] <= reply.losses[-1] and len(reply.poses) == LocalizeConfig().refine_starts
 
 
+def test_a_share_of_starts_turns_about_z_only():
+    from rndf_descriptor.localize import _initial_poses
+
+    cloud = np.random.default_rng(0).uniform(-0.05, 0.05, (200, 3))
+    R, t = _initial_poses(cloud, np.zeros(3), 40, np.random.default_rng(1), None, upright=0.25)
+    assert R.shape == (40, 3, 3) and t.shape == (40, 3)
+    np.testing.assert_allclose(R[:10, 2], np.broadcast_to([0, 0, 1.0], (10, 3)), atol=1e-12)  # z axis kept
+    assert np.all(np.abs(R[10:, 2, 2]) < 0.9999), "the rest are uniform over SO(3)"
+    with pytest.raises(ValueError, match="upright_starts"):
+        LocalizeConfig(upright_starts=1.5)
+
+
 def test_localize_validates_its_inputs(core):
     cloud = _cloud("bowl", 1022)
     with pytest.raises(InvalidArgument, match="rows for"):
