@@ -1,4 +1,6 @@
-"""Key expressions: queryables `rndf/<service>/<verb>`, health, liveliness, publications."""
+"""Key expressions: queryables `rndf/<service>/<verb>` (and the same verb of one instance,
+`rndf/<service>/instance/<instance>/<verb>`, for callers that spread load over replicas),
+health, liveliness, publications."""
 
 from __future__ import annotations
 
@@ -22,6 +24,13 @@ def verb(service: str, name: str) -> str:
     if service not in VERBS or name not in VERBS[service] + ("health",):
         raise KeyError(f"no verb {service}/{name}; known: {VERBS.get(service, SERVICES)}")
     return f"{PREFIX}/{service}/{name}"
+
+
+def instance_verb(service: str, instance: str, name: str) -> str:
+    """One replica's own key for `verb(service, name)`: Zenoh hands a query for a key served by
+    several complete queryables to one of them (measured: always the same), so spreading load
+    over replicas is the caller's choice of instance."""
+    return f"{PREFIX}/{service}/instance/{instance}/{verb(service, name).rsplit('/', 1)[1]}"
 
 
 def health(service: str) -> str:

@@ -170,6 +170,40 @@ def call(session: zenoh.Session, key: str, request: Any, reply_type: type[R], ti
     raise Unavailable(f"{key}: no service is serving this key (is it running? try `rndf status`)")
 
 
+class Balancer:
+    """Calls to one service spread round-robin over its live replicas (each serves its verbs on
+    its own instance key too); the instance list is refreshed every `refresh_s` and whenever a
+    chosen replica turned out gone, in which case the shared key is used."""
+
+    def __init__(self, session: zenoh.Session, service: str, refresh_s: float = 2.0) -> None:
+        self.session = session
+        self.service = service
+        self.refresh_s = refresh_s
+        self._instances: list[str] = []
+        self._at = -float("inf")
+        self._next = 0
+        self._lock = threading.Lock()
+
+    def _pick(self) -> str | None:
+        with self._lock:
+            if time.monotonic() - self._at > self.refresh_s:
+                self._instances = [i for s, i in live_services(self.session, timeout=0.5) if s == self.service]
+                self._at = time.monotonic()
+            if not self._instances:
+                return None
+            self._next = (self._next + 1) % len(self._instances)
+            return self._instances[self._next]
+
+    def call(self, verb: str, request: Any, reply_type: type[R], timeout: float = 10.0) -> R:
+        instance = self._pick()
+        if instance is not None:
+            try:
+                return call(self.session, keys.instance_verb(self.service, instance, verb), request, reply_type, timeout)
+            except Unavailable:
+                self._at = -float("inf")  # that replica is gone: look again next time
+        return call(self.session, keys.verb(self.service, verb), request, reply_type, timeout)
+
+
 def live_services(session: zenoh.Session, timeout: float = 1.0) -> list[tuple[str, str]]:
     """(service, instance) of every liveliness token currently declared."""
     found = []
@@ -221,6 +255,7 @@ class ServiceRuntime:
         if self.traffic is not None:
             handler = self._recorded(verb, handler)
         self.server.serve(keys.verb(self.service, verb), request_type, handler)
+        self.server.serve(keys.instance_verb(self.service, self.instance, verb), request_type, handler)
 
     def _recorded(self, verb: str, handler: Callable[[Any], Any]) -> Callable[[Any], Any]:
         def recorded(request: Any) -> Any:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from rndf_protocol import keys
 from rndf_protocol.messages import (
     DescriptorsReply,
     DescriptorsRequest,
@@ -16,7 +15,7 @@ from rndf_protocol.messages import (
     RefineReply,
     RefineRequest,
 )
-from rndf_protocol.transport import call
+from rndf_protocol.transport import Balancer
 
 
 class DescriptorBackend(Protocol):
@@ -31,18 +30,18 @@ class DescriptorBackend(Protocol):
 
 class ZenohDescriptor:
     def __init__(self, session, timeout: float = 30.0, train_timeout: float = 900.0) -> None:
-        self.session = session
+        self.balancer = Balancer(session, "descriptor")  # spreads solves over descriptor replicas
         self.timeout = timeout
         self.train_timeout = train_timeout  # fitting a task's energy takes minutes on a CPU
 
     def descriptors(self, req: DescriptorsRequest) -> DescriptorsReply:
-        return call(self.session, keys.verb("descriptor", "descriptors"), req, DescriptorsReply, self.timeout)
+        return self.balancer.call("descriptors", req, DescriptorsReply, self.timeout)
 
     def localize(self, req: LocalizeRequest) -> LocalizeReply:
-        return call(self.session, keys.verb("descriptor", "localize"), req, LocalizeReply, self.timeout)
+        return self.balancer.call("localize", req, LocalizeReply, self.timeout)
 
     def train_energy(self, req: EnergyTrainRequest) -> EnergyTrainReply:
-        return call(self.session, keys.verb("descriptor", "train_energy"), req, EnergyTrainReply, self.train_timeout)
+        return self.balancer.call("train_energy", req, EnergyTrainReply, self.train_timeout)
 
     def refine(self, req: RefineRequest) -> RefineReply:
-        return call(self.session, keys.verb("descriptor", "refine"), req, RefineReply, self.timeout)
+        return self.balancer.call("refine", req, RefineReply, self.timeout)
