@@ -21,7 +21,13 @@ def _up(args: argparse.Namespace) -> int:
 
     setup_logging("launcher")
     console = Console(stderr=True)
-    launcher = Launcher(port=args.port, only=args.only, log_dir=Path(args.log_dir), extra_env=_viz_env(args, console))
+    replicas = {}
+    for item in args.replicas:
+        service, _, count = item.partition("=")
+        if not count.isdigit():
+            raise SystemExit(f"rndf up: --replicas takes SERVICE=N, got {item!r}")
+        replicas[service] = int(count)
+    launcher = Launcher(port=args.port, only=args.only, log_dir=Path(args.log_dir), extra_env=_viz_env(args, console), replicas=replicas)
     with console.status("starting the router and services..."):
         launcher.start(timeout=args.timeout)
     table = Table(title=f"rndf up: router {launcher.endpoint}")
@@ -130,6 +136,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     up.add_argument("--only", nargs="+", default=None, help="start only these services")
     up.add_argument("--log-dir", default="logs/services")
     up.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for every service to be live")
+    up.add_argument("--replicas", nargs="+", default=[], help="several processes of a service, e.g. descriptor=2")
     up.add_argument("--viz", action="store_true", help="serve one shared Rerun recording of every service (prints the viewer URL)")
     up.add_argument("--viz-dir", default=None, help="instead, every service saves the shared recording to DIR/<service>.rrd")
     up.set_defaults(func=_up)

@@ -56,13 +56,30 @@ class TeachConfig:
 class SolveConfig:
     solutions: int = 3
     refine: bool = True  # EBM refinement of stage B's candidates (off: the no_ebm ablation)
-    refine_candidates: int = 4
+    refine_candidates: int = 4  # of stage B's, per task frame
+    frame_hypotheses: int = 2  # distinct stage-A frames taken on to stage B when an energy ranks them
     collision_weight: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.solutions < 1 or self.refine_candidates < 1 or self.collision_weight < 0:
-            raise ValueError("SolveConfig: solutions >= 1, refine_candidates >= 1 and collision_weight >= 0 are required")
+        if self.solutions < 1 or self.refine_candidates < 1 or self.frame_hypotheses < 1 or self.collision_weight < 0:
+            raise ValueError("SolveConfig: solutions, refine_candidates, frame_hypotheses >= 1 and collision_weight >= 0 are required")
+
+
+def _distinct(poses: np.ndarray, n: int, min_angle_deg: float = 30.0, min_shift_m: float = 0.02) -> list[np.ndarray]:
+    """The best pose, then the next best ones that differ from all kept by a turn or a shift."""
+    kept = [poses[0]]
+    for T in poses[1:]:
+        if len(kept) == n:
+            break
+        far = all(
+            np.degrees(np.arccos(np.clip((np.trace(K[:3, :3].T @ T[:3, :3]) - 1) / 2, -1, 1))) > min_angle_deg
+            or np.linalg.norm(K[:3, 3] - T[:3, 3]) > min_shift_m
+            for K in kept
+        )
+        if far:
+            kept.append(T)
+    return kept
 
 
 def pair_version(version_A: str, version_B: str) -> str:
@@ -154,30 +171,40 @@ def solve(
         raise InvalidArgument(f"clouds: missing {sorted(missing)}; give the clouds of {' and '.join(sorted(task.categories))}")
     timings: dict[str, float] = {}
     scores: dict[str, float] = {}
+    refine = has_A and cfg.refine and (len(task.energy) > 0 or cfg.collision_weight > 0)
     if has_A:
         start = time.perf_counter()
         stage_A = backend.localize(LocalizeRequest(task.categories["A"], clouds["A"], task.query_points, task.target_A, seed=cfg.seed))
         timings["stage_A_s"] = time.perf_counter() - start
-        world_points = _apply(stage_A.poses[0], task.query_points)
         scores["stage_A_loss"] = float(stage_A.losses[0])
+        # with an energy to judge them, several distinct task frames go on to stage B (a mug's
+        # rim frame found upside down at its base scores close to the right one on descriptors)
+        frames = _distinct(stage_A.poses, cfg.frame_hypotheses if refine else 1)
     elif place_frame is None:
         raise InvalidArgument(f"place_frame: task {task.name!r} relates B to a fixed frame; say where that frame goes")
     else:
-        world_points = _apply(place_frame, task.query_points)
+        frames = [place_frame]
+    pooled, pooled_scores = [], []
     start = time.perf_counter()
-    stage_B = backend.localize(LocalizeRequest(task.categories["B"], clouds["B"], world_points, task.target_B, seed=cfg.seed + 1))
+    for k, frame in enumerate(frames):
+        stage_B = backend.localize(
+            LocalizeRequest(task.categories["B"], clouds["B"], _apply(frame, task.query_points), task.target_B, seed=cfg.seed + 1 + k)
+        )
+        if k == 0:
+            scores["stage_B_loss"] = float(stage_B.losses[0])
+        n = cfg.refine_candidates if refine else len(stage_B.poses)
+        pooled.append(np.linalg.inv(stage_B.poses[:n]))
+        pooled_scores.append(stage_B.losses[:n])
     timings["stage_B_s"] = time.perf_counter() - start
-    candidates = np.linalg.inv(stage_B.poses)
-    scores["stage_B_loss"] = float(stage_B.losses[0])
-    ranking = stage_B.losses
-    if has_A and cfg.refine and (len(task.energy) or cfg.collision_weight > 0):
+    candidates, ranking = np.concatenate(pooled), np.concatenate(pooled_scores)
+    if refine:
         start = time.perf_counter()
         energy = task.energy if len(task.energy) else None
         refined = backend.refine(
             RefineRequest(
                 task.categories["B"],
                 clouds["B"],
-                candidates[: cfg.refine_candidates],
+                candidates,
                 [EnergyTerm(task.categories["A"], clouds["A"], energy, task.energy_hidden)],
                 cfg.collision_weight,
             )

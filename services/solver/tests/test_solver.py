@@ -119,3 +119,17 @@ def test_sequence_stands_the_mug_up_then_puts_the_bowl_on_it(taught):
         core.solve(SolveRequest("mug_upright", {"B": mug}))
     with pytest.raises(InvalidArgument, match="no cloud named 'cup'"):
         core.sequence(SequenceRequest([SequenceStep("bowl_small", B="bowl", A="cup")], {"bowl": bowl}))
+
+
+def test_distinct_frames_skip_near_duplicates():
+    from scipy.spatial.transform import Rotation
+
+    from rndf_solver.relational import _distinct
+
+    poses = np.tile(np.eye(4), (4, 1, 1))
+    poses[1, :3, 3] = [0.005, 0, 0]  # the same frame, 5 mm off
+    poses[2, :3, :3] = Rotation.from_euler("x", 180, degrees=True).as_matrix()  # upside down
+    poses[3, :3, 3] = [0.1, 0, 0]
+    kept = _distinct(poses, 2)
+    assert len(kept) == 2 and np.allclose(kept[1], poses[2])
+    assert len(_distinct(poses, 5)) == 3 and len(_distinct(poses, 1)) == 1
