@@ -1,14 +1,29 @@
 #!/usr/bin/env bash
-# Regenerates the shipped weights' figures, the shipped tasks and the result records after a
-# training run (what this session ran at its end); `make results` is the same without teaching.
+# What this session ran at its end, after the per-category fine-tunes (runs/ndf/<category>):
+# ship their weights with their figures, re-teach the shipped tasks, and regenerate the records.
+# `make results` regenerates every record from the shipped weights without teaching.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 R=.venv/bin/rndf
-$R train ndf --name shared --export-only --plot docs/results/ndf_training.png --save docs/results/ndf_training.json
+W=services/descriptor/rndf_descriptor/weights
+for c in ${FINETUNED:-rack mug bowl bottle}; do
+  $R train ndf --category $c --name $c --export-only --out $W/ndf_$c.safetensors \
+    --plot docs/results/ndf_training_$c.png --save docs/results/ndf_training_$c.json
+done
 make tasks
 $R report ndf --save docs/results/ndf.json
+# the report's cells, most telling first, named as `rndf eval --all` names them (it resumes from them)
 for t in bowl_on_mug bottle_in_container mug_on_rack; do
-  $R eval --task $t --trials 10 --in-process --task-dir services/solver/rndf_solver/tasks --save docs/results/success_$t.json
+  $R eval --task $t --trials 10 --in-process --save docs/results/success_${t}_upright_rndf.json
 done
-$R report localize --problems 4 --save docs/results/localize.json
+for t in bowl_on_mug bottle_in_container mug_on_rack; do
+  $R eval --task $t --trials 10 --in-process --ablation no_ebm --save docs/results/success_${t}_upright_rndf_no_ebm.json
+done
+for t in bowl_on_mug bottle_in_container mug_on_rack; do
+  $R eval --task $t --trials 10 --in-process --method patch_match --save docs/results/success_${t}_upright_patch_match.json
+done
+for t in bowl_on_mug bottle_in_container mug_on_rack; do
+  $R eval --task $t --setting arbitrary --trials 10 --in-process --save docs/results/success_${t}_arbitrary_rndf.json
+done
+$R bench --task bowl_on_mug --trials 2 --save docs/results/bench.json
 $R results

@@ -75,10 +75,12 @@ def test_async_client(stack, clouds):
     assert any(t.name == "bowl_on_mug" for t in asyncio.run(run()))
 
 
-def test_readme_example_runs(stack, monkeypatch):
+def test_readme_examples_run(stack, monkeypatch):
     text = (REPO / "README.md").read_text()
-    code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
     monkeypatch.setenv("RNDF_ZENOH_CONNECT", stack.endpoint)
     namespace: dict = {}
-    exec(compile(code, "README.md", "exec"), namespace)
-    assert namespace["result"].T_B.matrix.shape == (4, 4)
+    for code in blocks:  # one namespace: later examples build on the first
+        exec(compile(code, "README.md", "exec"), namespace)
+    assert len(blocks) == 2 and namespace["result"].T_B.matrix.shape == (4, 4)
+    assert set(namespace["plan"].transforms) == {"mug", "bowl"} and len(namespace["plan"].steps) == 2

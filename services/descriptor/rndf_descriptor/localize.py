@@ -28,13 +28,13 @@ from rndf_descriptor.model import NDF, Latent
 
 @dataclass(frozen=True)
 class LocalizeConfig:
-    screen_starts: int = 512  # candidates scored forward-only (0: no screening)
-    screen_points: int = 32
-    refine_starts: int = 6  # best candidates refined by gradient descent
-    refine_points: int = 128
-    steps: int = 120
-    lr: float = 2e-2
-    patience: int = 15  # early stop after this many steps without a 1e-4 relative improvement
+    screen_starts: int = 1024  # candidates scored forward-only (0: no screening)
+    screen_points: int = 16
+    refine_starts: int = 4  # best candidates refined by gradient descent
+    refine_points: int = 64
+    steps: int = 50
+    lr: float = 3e-2
+    patience: int = 10  # early stop after this many steps without a 1e-4 relative improvement
     upright_starts: float = 0.5  # fraction of starts turned about z only: objects mostly stand upright
     seed: int = 0
 
