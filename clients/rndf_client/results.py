@@ -81,6 +81,8 @@ def success_cells(results_dir: Path) -> dict[tuple[str, str], dict[str, dict]]:
         column = f.get("method", "rndf") + ("" if f.get("ablation", "none") == "none" else f" {f['ablation']}")
         if f.get("cameras", 4) != 4:
             column += f" {f['cameras']} cam"
+        if f.get("objects", "procedural") != "procedural":
+            column += " real objects"
         cells.setdefault((f["task"], f["setting"]), {})[column] = f
     return cells
 

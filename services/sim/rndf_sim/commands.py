@@ -94,13 +94,28 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _objects(args: argparse.Namespace) -> dict | None:
+    """--objects CATEGORY=DIR ...: the user's meshes of those categories replace procedural ones."""
+    if not args.objects:
+        return None
+    from rndf_sim.objects import CATEGORIES, load_mesh_directory
+
+    out = {}
+    for item in args.objects:
+        category, _, directory = item.partition("=")
+        if category not in CATEGORIES or not directory:
+            raise SystemExit(f"rndf eval: --objects takes CATEGORY=DIR with CATEGORY one of {', '.join(CATEGORIES)}, got {item!r}")
+        out[category] = load_mesh_directory(directory, category)
+    return out
+
+
 def _run_eval(args: argparse.Namespace) -> dict:
     from rndf_sim.evaluate import run_trials
 
     if not args.in_process and (args.method != "rndf" or args.ablation):
         raise SystemExit("rndf eval: --method and --ablation need --in-process (the running stack serves R-NDF as taught)")
     if args.in_process:  # development: solver + descriptor cores in this process, no stack
-        result = run_trials(args.task, args.setting, args.trials, args.seed, _in_process_solver(args), args.cameras)
+        result = run_trials(args.task, args.setting, args.trials, args.seed, _in_process_solver(args), args.cameras, _objects(args))
     else:
         from rndf_protocol import keys
         from rndf_protocol.messages import SolveReply
@@ -115,10 +130,13 @@ def _run_eval(args: argparse.Namespace) -> dict:
                 args.seed,
                 lambda req: call(session, keys.verb("solver", "solve"), req, SolveReply, 120.0),
                 args.cameras,
+                _objects(args),
             )
         finally:
             session.close()
-    result.update(method=args.method, ablation=args.ablation or "none", cameras=args.cameras)
+    result.update(
+        method=args.method, ablation=args.ablation or "none", cameras=args.cameras, objects=" ".join(args.objects) or "procedural"
+    )
     return result
 
 
@@ -163,7 +181,7 @@ def _eval_all(args: argparse.Namespace) -> int:
                 continue
             cell = copy.copy(args)
             cell.task, cell.setting, cell.method, cell.ablation, cell.cameras = task, setting, method, ablation, cameras
-            cell.in_process, cell.save, cell.json = True, str(path), False
+            cell.in_process, cell.save, cell.json, cell.objects = True, str(path), False, []
             _save_eval(cell, _run_eval(cell))
     plot_success(out)
     print(write_results(out, Path(args.results_out)))
@@ -260,6 +278,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     ev.add_argument("--task-dir", default="~/.local/share/rndf/tasks", help="with --in-process: taught tasks")
     ev.add_argument("--method", default="rndf", choices=["rndf", "patch_match"], help="with --in-process: R-NDF or a baseline")
     ev.add_argument("--ablation", default="", choices=["", "no_ebm", "single_demo", "no_alignment"], help="with --in-process")
+    ev.add_argument("--objects", nargs="+", default=[], help="CATEGORY=DIR: your meshes of a category instead of procedural ones")
     ev.add_argument("--all", action="store_true", help="every cell of the report (resumable), then success.png and RESULTS.md")
     ev.add_argument("--force", action="store_true", help="with --all: recompute cells that already have a record")
     ev.add_argument("--results-dir", default="docs/results")

@@ -25,16 +25,29 @@ from rndf_sim.world import World
 SolveFn = Callable[[SolveRequest], SolveReply]
 
 
-def placement_error_mm(rel: Relation, A: ObjectInstance, T_A: np.ndarray, B: ObjectInstance, T_B: np.ndarray) -> float:
-    """Distance from B's relation point to the nearest of A's (a rack's every peg counts)."""
+def placement_error_mm(rel: Relation, A: ObjectInstance, T_A: np.ndarray, B: ObjectInstance, T_B: np.ndarray) -> float | None:
+    """Distance from B's relation point to the nearest of A's (a rack's every peg counts); None
+    for a user's mesh that lacks those points."""
     any_peg = rel.keypoint_A.startswith("peg")  # a mug may hang on whichever peg it is given
     names = [k for k in A.keypoints if k.startswith("peg") and k.endswith("_mid")] if any_peg else [rel.keypoint_A]
+    if not names or any(k not in A.keypoints for k in names) or rel.keypoint_B not in B.keypoints:
+        return None
     targets = np.array([T_A[:3, :3] @ A.keypoints[k] + T_A[:3, 3] for k in names])
     point = T_B[:3, :3] @ B.keypoints[rel.keypoint_B] + T_B[:3, 3]
     return float(np.linalg.norm(targets - point, axis=1).min() * 1000)
 
 
-def run_trials(task: str, setting: str, trials: int, seed: int, solve: SolveFn, cameras: int = 4) -> dict:
+def run_trials(
+    task: str,
+    setting: str,
+    trials: int,
+    seed: int,
+    solve: SolveFn,
+    cameras: int = 4,
+    objects: dict[str, list[ObjectInstance]] | None = None,
+) -> dict:
+    """`objects`: a user's instances per category (e.g. real scans) used instead of procedural
+    test instances, in turn."""
     if setting not in ("upright", "arbitrary"):
         raise ValueError(f"setting: must be upright or arbitrary, got {setting!r}")
     rel = relation(task)
@@ -43,8 +56,10 @@ def run_trials(task: str, setting: str, trials: int, seed: int, solve: SolveFn, 
     try:
         for k in tqdm(range(trials), desc=f"eval {task} {setting}"):
             rng = np.random.default_rng([seed, k])
-            A = make_object(rel.category_A, int(rng.choice(SPLITS["test"])))
-            B = make_object(rel.category_B, int(rng.choice(SPLITS["test"])))
+            A, B = (
+                objects[c][k % len(objects[c])] if objects and c in objects else make_object(c, int(rng.choice(SPLITS["test"])))
+                for c in (rel.category_A, rel.category_B)
+            )
             for role in list(world.objects):
                 world.remove(role)
             if setting == "upright":
@@ -82,7 +97,7 @@ def run_trials(task: str, setting: str, trials: int, seed: int, solve: SolveFn, 
     finally:
         world.close()
     rate = float(np.mean([o["success"] for o in outcomes])) if outcomes else 0.0
-    errors = [o["placement_error_mm"] for o in outcomes if "placement_error_mm" in o]
+    errors = [o["placement_error_mm"] for o in outcomes if o.get("placement_error_mm") is not None]
     return {
         "task": task,
         "setting": setting,

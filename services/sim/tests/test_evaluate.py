@@ -4,6 +4,7 @@ metadata passes, a B left where it started fails, and `rndf eval --json` output 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,9 +13,12 @@ from rndf_protocol import InvalidArgument
 from rndf_protocol.messages import Pose, SolveReply, SolveRequest
 from rndf_sim.demos import A_XY, B_XY
 from rndf_sim.evaluate import run_trials
-from rndf_sim.objects import SPLITS, make_object
+from rndf_sim.objects import SPLITS, load_mesh_directory, make_object
 from rndf_sim.relations import RELATIONS, final_pose_B, judge, relation
 from rndf_sim.world import World
+
+
+REAL_MESHES = Path(__file__).resolve().parents[3].parent / "shared" / "real-meshes"
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +68,10 @@ def test_trials_report_every_outcome_with_its_reason():
     refused = run_trials("bowl_on_mug", "upright", 1, 0, _refuse)
     assert refused["outcomes"][0]["reason"].startswith("solve failed") and "degenerate" in refused["outcomes"][0]["reason"]
     assert run_trials("bowl_on_mug", "upright", 1, 0, _identity)["outcomes"][0]["B"] == result["outcomes"][0]["B"], "deterministic per seed"
+    real = load_mesh_directory(REAL_MESHES / "bowl", "bowl")
+    on_real = run_trials("bowl_on_mug", "upright", 2, 0, _identity, objects={"bowl": real})
+    assert [o["B"] for o in on_real["outcomes"]] == [real[0].name, real[1 % len(real)].name]
+    assert all(o["placement_error_mm"] is not None for o in on_real["outcomes"])
     with pytest.raises(ValueError, match="setting"):
         run_trials("bowl_on_mug", "sideways", 1, 0, _identity)
 
