@@ -237,7 +237,7 @@ def _bench(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     from rndf_sim.demo import demo
 
-    return demo(args.task, args.seed, args.json, args.connect, args.episodes, args.record_dir or None)
+    return demo(args.task, args.seed, args.json, args.connect, args.episodes, args.record_dir or None, args.save)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -313,4 +313,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     de.add_argument("--json", action="store_true")
     de.add_argument("--record-dir", default="runs/demo", help="where each episode's Rerun .rrd goes ('' for none)")
     de.add_argument("--episodes", type=int, default=1, help="several episodes (seeds seed, seed+1, ...): per-stage success")
+    de.add_argument("--save", default=None, help="with --episodes: save the summary for `rndf results`")
     de.set_defaults(func=_demo)

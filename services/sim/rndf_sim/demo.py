@@ -239,7 +239,15 @@ def summarise(episodes: list[Episode]) -> dict:
     return out
 
 
-def demo(task: str, seed: int, as_json: bool, endpoint: str | None = None, episodes: int = 1, record_dir: str | None = "runs/demo") -> int:
+def demo(
+    task: str,
+    seed: int,
+    as_json: bool,
+    endpoint: str | None = None,
+    episodes: int = 1,
+    record_dir: str | None = "runs/demo",
+    save: str | None = None,
+) -> int:
     from rndf_client.launcher import Launcher
 
     launcher, session = None, None
@@ -273,6 +281,15 @@ def demo(task: str, seed: int, as_json: bool, endpoint: str | None = None, episo
             launcher.stop()
     if episodes > 1:
         summary = {"task": task, **summarise(eps)}
+        if save:
+            from rndf_client.results import save_record
+
+            save_record(
+                save,
+                f"Pick and place through the services ({task})",
+                summary,
+                "Unseen instances upright on the table; every stage over Zenoh (perception, solve, grasp, plan, execute on the simulated Panda), judged by the paper's criteria. x/y: episodes that got through a stage of those that reached it.",
+            )
         print(json.dumps(summary if not as_json else {**summary, "episodes_detail": [e.to_json() for e in eps]}))
     elif as_json:
         print(json.dumps(eps[0].to_json()))
