@@ -68,6 +68,12 @@ def _in_process_solver(args: argparse.Namespace):
 
         return PatchMatch(load_demos(SHIPPED_DEMOS / args.task)[2]).solve
     from rndf_descriptor.core import DescriptorCore
+
+    if args.method == "pose_regression":
+        from rndf_solver.baselines import PoseRegression
+
+        _, categories, demos = load_demos(SHIPPED_DEMOS / args.task)
+        return PoseRegression(demos, categories, DescriptorCore()).solve
     from rndf_protocol.messages import TeachRequest
     from rndf_solver.core import SolverCore
     from rndf_solver.relational import SolveConfig, TeachConfig
@@ -162,6 +168,7 @@ def _save_eval(args: argparse.Namespace, result: dict) -> None:
 ALL_CELLS = (
     [("upright", "rndf", "", 4)]
     + [("upright", "rndf", "no_ebm", 4), ("upright", "patch_match", "", 4), ("arbitrary", "rndf", "", 4)]
+    + [("upright", "pose_regression", "", 4), ("arbitrary", "patch_match", "", 4), ("arbitrary", "pose_regression", "", 4)]
     + [("upright", "rndf", "", 1), ("upright", "rndf", "single_demo", 4), ("upright", "rndf", "no_alignment", 4)]
 )
 
@@ -276,7 +283,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     ev.add_argument("--save", default=None, help="save the summary for `rndf results`")
     ev.add_argument("--in-process", action="store_true", help="run solver and descriptor here (development)")
     ev.add_argument("--task-dir", default="~/.local/share/rndf/tasks", help="with --in-process: taught tasks")
-    ev.add_argument("--method", default="rndf", choices=["rndf", "patch_match"], help="with --in-process: R-NDF or a baseline")
+    ev.add_argument(
+        "--method", default="rndf", choices=["rndf", "patch_match", "pose_regression"], help="with --in-process: R-NDF or a baseline"
+    )
     ev.add_argument("--ablation", default="", choices=["", "no_ebm", "single_demo", "no_alignment"], help="with --in-process")
     ev.add_argument("--objects", nargs="+", default=[], help="CATEGORY=DIR: your meshes of a category instead of procedural ones")
     ev.add_argument("--all", action="store_true", help="every cell of the report (resumable), then success.png and RESULTS.md")

@@ -47,3 +47,15 @@ def test_patch_match_refuses_missing_clouds_and_no_demos():
         PatchMatch(demos[:1]).solve(SolveRequest("bowl_on_mug", {"A": demos[0].cloud_A}))
     with pytest.raises(InvalidArgument, match="demos"):
         PatchMatch([])
+
+
+def test_pose_regression_learns_from_the_demos_and_returns_a_rigid_pose():
+    from rndf_descriptor.core import DescriptorCore
+    from rndf_solver.baselines import PoseRegression
+
+    _, cats, demos = load_demos(DEMOS / "bowl_on_mug")
+    model = PoseRegression(demos[:2], cats, DescriptorCore(device="cpu"), augmentations=4, steps=300)
+    assert np.mean(model.losses[-30:]) < 0.7 * np.mean(model.losses[:30]), "the Chamfer loss did not fall"
+    reply = model.solve(SolveRequest("bowl_on_mug", {"A": demos[0].cloud_A, "B": demos[0].cloud_B}))
+    R = reply.T_B.matrix[:3, :3]
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
