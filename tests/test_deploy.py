@@ -80,3 +80,19 @@ def test_router_is_the_eclipse_image_with_our_config():
     mounted = router["volumes"][0].split(":")[0]
     assert (REPO / mounted).exists()
     assert 'mode: "router"' in (REPO / mounted).read_text()
+
+
+def test_secure_variant_logs_every_process_in_with_its_own_user():
+    secure = yaml.safe_load((REPO / "docker-compose.secure.yml").read_text())
+    assert "/etc/zenoh/secure/router.json5" in secure["services"]["router"]["command"]
+    credentials = dict(line.split(":", 1) for line in (REPO / "deploy" / "zenoh" / "secure" / "credentials.txt").read_text().split())
+    for name in COMPOSE["services"]:
+        if name == "router":
+            continue
+        env = secure["services"][name]["environment"]
+        user = env["RNDF_ZENOH_USER"]
+        assert user == name.removesuffix("-gpu") and user in credentials, name
+        (secret,) = secure["services"][name]["secrets"]
+        password = (REPO / secure["secrets"][secret]["file"]).read_text().strip()
+        assert password == credentials[user], f"{name}: its secret is not its password in credentials.txt"
+        assert env["RNDF_ZENOH_PASSWORD_FILE"] == f"/run/secrets/{secret}"

@@ -102,3 +102,24 @@ def test_client_cannot_serve_a_fake_solver_or_publish(router):
 def test_wrong_password_is_refused(router):
     with pytest.raises(zenoh.ZError):
         _client(router, "client", "not-the-password")
+
+
+def test_processes_log_in_from_their_environment(router, monkeypatch, tmp_path):
+    """What compose's secure variant sets (RNDF_ZENOH_USER + a password file) is how a process
+    logs in; the same user with a wrong password is refused."""
+    from rndf_protocol.transport import SessionConfig, open_session
+
+    secret = tmp_path / "client"
+    secret.write_text(_creds("client") + "\n")
+    monkeypatch.setenv("RNDF_ZENOH_CONNECT", router)
+    monkeypatch.setenv("RNDF_ZENOH_USER", "client")
+    monkeypatch.setenv("RNDF_ZENOH_PASSWORD_FILE", str(secret))
+    config = SessionConfig.from_env()
+    assert config.user == "client" and "client-secret" not in repr(config)
+    session = open_session(config)
+    session.close()
+    secret.write_text("wrong\n")
+    with pytest.raises((zenoh.ZError, Unavailable)):
+        open_session(SessionConfig.from_env())
+    with pytest.raises(ValueError, match="both or neither"):
+        SessionConfig(user="client")

@@ -16,6 +16,7 @@ import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, TypeVar
 
 import zenoh
@@ -38,15 +39,24 @@ class SessionConfig:
     connect: tuple[str, ...] = (DEFAULT_ROUTER,)
     listen: tuple[str, ...] = ()
     config_file: str | None = None
+    user: str | None = None  # user/password authentication against a secure router
+    password: str | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.mode not in ("client", "peer", "router"):
             raise ValueError(f"SessionConfig.mode: must be client, peer or router, got {self.mode!r}")
+        if (self.user is None) != (self.password is None):
+            raise ValueError("SessionConfig.user and SessionConfig.password: give both or neither")
 
     @classmethod
     def from_env(cls, **overrides: Any) -> SessionConfig:
-        """ZENOH_CONFIG (a JSON5 file) or RNDF_ZENOH_CONNECT (comma-separated endpoints)."""
+        """ZENOH_CONFIG (a JSON5 file) or RNDF_ZENOH_CONNECT (comma-separated endpoints), and
+        RNDF_ZENOH_USER with RNDF_ZENOH_PASSWORD (or RNDF_ZENOH_PASSWORD_FILE, e.g. a compose secret)."""
         env: dict[str, Any] = {}
+        if os.environ.get("RNDF_ZENOH_USER"):
+            env["user"] = os.environ["RNDF_ZENOH_USER"]
+            secret_file = os.environ.get("RNDF_ZENOH_PASSWORD_FILE")
+            env["password"] = Path(secret_file).read_text().strip() if secret_file else os.environ.get("RNDF_ZENOH_PASSWORD")
         if os.environ.get("ZENOH_CONFIG"):
             env["config_file"] = os.environ["ZENOH_CONFIG"]
         if os.environ.get("RNDF_ZENOH_CONNECT"):
@@ -54,8 +64,12 @@ class SessionConfig:
         return cls(**{**env, **overrides})
 
     def to_zenoh(self) -> zenoh.Config:
-        if self.config_file:
-            return zenoh.Config.from_file(self.config_file)
+        conf = zenoh.Config.from_file(self.config_file) if self.config_file else self._fields()
+        if self.user is not None:
+            conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": self.user, "password": self.password}))
+        return conf
+
+    def _fields(self) -> zenoh.Config:
         conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
