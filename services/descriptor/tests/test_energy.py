@@ -111,3 +111,26 @@ def test_bad_energy_requests_are_refused(core, fitted, bowl_on_mug):
         core.train_energy(EnergyTrainRequest(cats["A"], cats["B"], []))
     with pytest.raises(InvalidArgument, match=r"demos\[0\].cloud_B"):
         core.train_energy(EnergyTrainRequest(cats["A"], cats["B"], [replace(demo, cloud_B=demo.cloud_B[:3])]))
+
+
+def test_energies_compose_as_a_weighted_sum(core, fitted, bowl_on_mug):
+    """One pose judged against two relations at once: the terms add (with their weights), and
+    the clearance term adds on top."""
+    from rndf_descriptor.energy import PairEnergy, Term, total_energy
+
+    cats, demos = bowl_on_mug
+    model_A, _ = core.model(cats["A"])
+    model_B, _ = core.model(cats["B"])
+    energy = PairEnergy.from_flat(model_A.cfg.descriptor_dim, fitted.hidden, fitted.parameters)
+    latents = [model_A.encode(core.prepare(d.cloud_A)) for d in demos[:2]]
+    pts = torch.from_numpy(_final(demos[0])[:64].astype(np.float32))
+    desc_B = model_B.descriptors(model_B.encode(core.prepare(_final(demos[0]))), pts[None])[0]
+    one = [Term(model_A, latents[0], energy, desc_B)]
+    two = [*one, Term(model_A, latents[1], energy, desc_B, weight=0.5)]
+    with torch.no_grad():
+        e1 = total_energy(one, pts[None], 0.0)
+        e2 = total_energy([two[1]], pts[None], 0.0)
+        both = total_energy(two, pts[None], 0.0)
+        with_clearance = total_energy(two, pts[None], 2.0)
+    torch.testing.assert_close(both, e1 + e2)
+    assert float(with_clearance - both) > 0.0, "a bowl resting on the rim has points within the clearance band"
