@@ -25,8 +25,12 @@ done
 for t in bowl_on_mug bottle_in_container mug_on_rack; do
   $R eval --task $t --setting arbitrary --trials 10 --in-process --save docs/results/success_${t}_arbitrary_rndf.json
 done
-$R bench --task bowl_on_mug --trials 2 --save docs/results/bench.json
+for t in bowl_on_mug bottle_in_container mug_on_rack; do
+  $R eval --task $t --trials 10 --in-process --method pose_regression --save docs/results/success_${t}_upright_pose_regression.json
+done
+$R bench --task bowl_on_mug --trials 3 --throughput --save docs/results/bench.json
 for t in bowl_on_mug bottle_in_container mug_on_rack; do
   $R demo --task $t --episodes 5 --record-dir runs/demo --save docs/results/demo_$t.json || true  # exit 1 when an episode fails
 done
+$R report localize --problems 3 --save docs/results/localize.json
 $R results

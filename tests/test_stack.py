@@ -44,7 +44,7 @@ def test_bad_input_is_invalid_argument_over_the_wire(session):
 def test_descriptor_encodes_over_the_wire(session):
     pts = np.random.default_rng(0).normal(0, 0.04, (400, 3)) + [0.5, 0.0, 0.7]
     reply = call(session, keys.verb("descriptor", "encode"), EncodeRequest("mug", pts), EncodeReply, timeout=30)
-    assert reply.latent.shape == (128, 3) and reply.model_version.startswith("ndf_shared@")
+    assert reply.latent.shape == (128, 3) and reply.model_version.startswith("ndf_mug@")  # the mug fine-tune
     np.testing.assert_allclose(reply.centre, pts.mean(0), atol=0.01)
 
 
