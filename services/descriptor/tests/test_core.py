@@ -59,7 +59,9 @@ def test_nan_and_unknown_category(core):
 def test_descriptors_shape_and_version(core):
     pts = _cloud("mug", 1020)
     reply = core.descriptors(DescriptorsRequest("mug", pts, pts[:10]))
-    assert reply.descriptors.shape == (10, 640) and reply.model_version.startswith("ndf_mug@")  # per-category fine-tunes win over the shared model
+    assert reply.descriptors.shape == (10, 640) and reply.model_version.startswith(
+        "ndf_mug@"
+    )  # per-category fine-tunes win over the shared model
     enc = core.encode(EncodeRequest("mug", pts))
     assert enc.latent.shape == (128, 3)
 

@@ -2,7 +2,9 @@
 
 Each trial: A and B (test instances) in random poses ("upright" on the table, or "arbitrary":
 uniform SO(3) in the air), clouds rendered by the 4 cameras and segmented, the solver asked for
-T_B (over Zenoh like any client), B reset to T_B @ its start pose, then the success check.
+T_B (over Zenoh like any client), B reset to T_B @ its start pose, then the success check. In
+the arbitrary setting the pair is judged with A set upright on the table and B moved with it
+(the relative pose is what the solver found; a tilted A in the air would drop any B).
 Deterministic per seed. Besides the verdict, each trial records how far the solution put B's
 relation point (handle centre, base centre) from A's (any peg of a rack, the rim, the floor)
 and B's tilt, before physics: they tell a localisation miss from a near miss.
@@ -80,6 +82,15 @@ def run_trials(
                 continue
             world.remove("B")
             T_B = reply.T_B.matrix @ T_start
+            if setting == "arbitrary":
+                # success is a property of the pair's relative pose: judge it with A set upright
+                # on the table and B carried along (gravity would drag any pair off a tilted A)
+                world.remove("A")
+                T_up = world.place_upright("A", A, rng, xy=np.array([0.55, 0.18]))
+                world.remove("A")
+                world.add_object("A", A, T_up, fixed=True)
+                T_B = T_up @ np.linalg.inv(T_A) @ T_B
+                T_A = T_up
             world.add_object("B", B, T_B)
             ok, reason, checks = judge(world, task)
             outcomes.append(

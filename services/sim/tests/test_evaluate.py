@@ -67,6 +67,8 @@ def test_trials_report_every_outcome_with_its_reason():
     refused = run_trials("bowl_on_mug", "upright", 1, 0, _refuse)
     assert refused["outcomes"][0]["reason"].startswith("solve failed") and "degenerate" in refused["outcomes"][0]["reason"]
     assert run_trials("bowl_on_mug", "upright", 1, 0, _identity)["outcomes"][0]["B"] == result["outcomes"][0]["B"], "deterministic per seed"
+    arbitrary = run_trials("bowl_on_mug", "arbitrary", 1, 0, _identity)["outcomes"][0]
+    assert not arbitrary["success"] and arbitrary["placement_error_mm"] > 100, "judged with A set upright, B carried along"
     real = load_mesh_directory(REAL_MESHES / "bowl", "bowl")
     on_real = run_trials("bowl_on_mug", "upright", 2, 0, _identity, objects={"bowl": real})
     assert [o["B"] for o in on_real["outcomes"]] == [real[0].name, real[1 % len(real)].name]
