@@ -75,3 +75,13 @@ def test_descriptor_killed_during_a_solve(client):
         except Unavailable:
             time.sleep(1.0)
     assert result.T_B.matrix.shape == (4, 4), "the next solve must succeed once the launcher restarted the descriptor"
+
+
+def test_concurrent_clients_get_their_own_replies(stack):
+    """What `rndf soak` runs (8 x 50 there): every solve answered, each with its own request id."""
+    from rndf_client.soak import _load
+
+    _, _, demos = load_demos(DEMOS / "bowl_on_mug")
+    clouds = {"A": demos[0].cloud_A, "B": demos[0].cloud_B}
+    load = _load(SessionConfig(connect=(stack.endpoint,)), "bowl_on_mug", clouds, clients=3, solves=2, stop_at=time.monotonic() + 300)
+    assert load["answered"] == 6 and load["errors"] == 0 and load["mixed_up"] == 0, load

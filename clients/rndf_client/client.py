@@ -83,6 +83,7 @@ class RelationClient:
         solutions: int = 3,
         timeout: float | None = None,
         place_frame: np.ndarray | Pose | None = None,
+        request_id: str | None = None,
     ) -> SolveReply:
         """T_B that puts B into the task's relation with A, ranked alternatives, scores, versions.
         A task related to a fixed frame (e.g. `mug_upright`) takes `place_frame` instead of A."""
@@ -90,7 +91,9 @@ class RelationClient:
             grasp = Pose(np.asarray(grasp, dtype=np.float64))
         if place_frame is not None and not isinstance(place_frame, Pose):
             place_frame = Pose(np.asarray(place_frame, dtype=np.float64))
-        req = SolveRequest(task, _clouds(pcs), request_id=uuid.uuid4().hex, grasp=grasp, solutions=solutions, place_frame=place_frame)
+        req = SolveRequest(
+            task, _clouds(pcs), request_id=request_id or uuid.uuid4().hex, grasp=grasp, solutions=solutions, place_frame=place_frame
+        )
         return call(self.session, keys.verb("solver", "solve"), req, SolveReply, timeout or self.timeout)
 
     def sequence(self, steps: list[SequenceStep], clouds: dict[str, np.ndarray], timeout: float | None = None) -> SequenceReply:
