@@ -123,7 +123,9 @@ def test_energies_compose_as_a_weighted_sum(core, fitted, bowl_on_mug):
     model_B, _ = core.model(cats["B"])
     energy = PairEnergy.from_flat(model_A.cfg.descriptor_dim, fitted.hidden, fitted.parameters)
     latents = [model_A.encode(core.prepare(d.cloud_A)) for d in demos[:2]]
-    pts = torch.from_numpy(_final(demos[0])[:64].astype(np.float32))
+    final = _final(demos[0]) - [0.0, 0.0, 0.01]  # the bowl 1 cm down into the mug's rim
+    nearest = np.argsort(cKDTree(demos[0].cloud_A).query(final)[0])[:64]
+    pts = torch.from_numpy(final[nearest].astype(np.float32))
     desc_B = model_B.descriptors(model_B.encode(core.prepare(_final(demos[0]))), pts[None])[0]
     one = [Term(model_A, latents[0], energy, desc_B)]
     two = [*one, Term(model_A, latents[1], energy, desc_B, weight=0.5)]
@@ -133,4 +135,4 @@ def test_energies_compose_as_a_weighted_sum(core, fitted, bowl_on_mug):
         both = total_energy(two, pts[None], 0.0)
         with_clearance = total_energy(two, pts[None], 2.0)
     torch.testing.assert_close(both, e1 + e2)
-    assert float(with_clearance - both) > 0.0, "a bowl resting on the rim has points within the clearance band"
+    assert float(with_clearance - both) > 0.0, "the bowl's points at the rim lie within the clearance band"
