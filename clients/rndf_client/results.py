@@ -123,14 +123,14 @@ def plot_success(results_dir: Path) -> Path | None:
     ours = sorted({c for cols in cells.values() for c in cols}, key=lambda c: (c != "rndf", c))
     series = {f"{c} (ours)": [100 * cells[k][c]["success_rate"] if c in cells[k] else np.nan for k in keys] for c in ours}
     series["R-NDF (paper)"] = [PAPER.get(k, {}).get("R-NDF", np.nan) for k in keys]
-    fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(keys)), 3.8))
+    fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(keys)) + 2.5, 3.8))
     width = 0.8 / len(series)
     for i, (name, values) in enumerate(series.items()):
         ax.bar(np.arange(len(keys)) + i * width, values, width, label=name)
     ax.plot(np.arange(len(keys)) + 0.4 - width / 2, [TARGET[s] for _, s in keys], "k_", markersize=30, label="target")
     ax.set_xticks(np.arange(len(keys)) + 0.4 - width / 2, [f"{t}\n{s}" for t, s in keys], fontsize=8)
     ax.set(ylabel="success %", ylim=(0, 100), title="Relation success on unseen instances")
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     out = results_dir / "success.png"
     tmp = out.with_name("success.tmp.png")
