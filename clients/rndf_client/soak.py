@@ -57,7 +57,7 @@ def _load(config: SessionConfig, task: str, clouds: dict, clients: int, solves: 
 def _malformed(session, count: int, seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
     good = encode(HealthRequest())
-    per_verb = max(1, count // len(REQUEST_TYPES))
+    per_verb = -(-count // len(REQUEST_TYPES))  # at least `count` in all
     sent = answered = wrong = 0
     for verb in tqdm(REQUEST_TYPES, desc="malformed payloads"):
         for k in range(per_verb):
