@@ -53,6 +53,20 @@ class Scene:
         return all(self.valid(a + (b - a) * s) for s in np.linspace(0, 1, n))
 
 
+_SEEDED = []
+
+
+def _seed_once(ou) -> None:
+    """OMPL's sampling is seeded once per process (it refuses later reseeding), so the same
+    sequence of plans gives the same paths: a planning test cannot pass or fail by chance."""
+    if not _SEEDED:
+        ou.RNG.setSeed(PLANNER_SEED)
+        _SEEDED.append(True)
+
+
+PLANNER_SEED = 1
+
+
 def plan_path(scene: Scene, start: np.ndarray, goal: np.ndarray, timeout_s: float = 2.0) -> list[np.ndarray] | None:
     """Waypoints from start to goal (inclusive), or None when no path was found in time.
     A start or goal in collision is an InvalidArgument naming which."""
@@ -66,6 +80,7 @@ def plan_path(scene: Scene, start: np.ndarray, goal: np.ndarray, timeout_s: floa
     from ompl import util as ou
 
     ou.setLogLevel(ou.LogLevel.LOG_WARN)
+    _seed_once(ou)
     space = ob.RealVectorStateSpace(7)
     bounds = ob.RealVectorBounds(7)
     for i, (lo, hi) in enumerate(zip(scene.robot.lower, scene.robot.upper, strict=True)):
