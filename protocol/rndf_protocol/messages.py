@@ -450,3 +450,13 @@ REQUEST_TYPES: dict[str, type] = {
     "sim/follow": ExecuteRequest,
     "sim/judge": JudgeRequest,
 }
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, 3) points moved by the 4x4 rigid transform T."""
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def pair_version(version_A: str, version_B: str) -> str:
+    """The model version a two-object result depends on (one name when A and B share a model)."""
+    return version_A if version_A == version_B else f"{version_A}+{version_B}"

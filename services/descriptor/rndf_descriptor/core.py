@@ -31,16 +31,9 @@ from rndf_protocol.messages import (
     LocalizeRequest,
     RefineReply,
     RefineRequest,
+    pair_version,
+    transform_points,
 )
-
-
-def _apply(T: np.ndarray, X: np.ndarray) -> np.ndarray:
-    return X @ T[:3, :3].T + T[:3, 3]
-
-
-def pair_version(version_A: str, version_B: str) -> str:
-    """The model version a two-object result depends on (one name when A and B share a model)."""
-    return version_A if version_A == version_B else f"{version_A}+{version_B}"
 
 
 def resolve_device(name: str) -> torch.device:
@@ -148,7 +141,7 @@ class DescriptorCore:
         model_A, version_A = self.model(req.category_A)
         model_B, version_B = self.model(req.category_B)
         pairs = [
-            (self.check(d.cloud_A, f"demos[{i}].cloud_A"), _apply(d.T_B.matrix, self.check(d.cloud_B, f"demos[{i}].cloud_B")))
+            (self.check(d.cloud_A, f"demos[{i}].cloud_A"), transform_points(d.T_B.matrix, self.check(d.cloud_B, f"demos[{i}].cloud_B")))
             for i, d in enumerate(req.demos)
         ]
         cfg = replace(self.energy, seed=req.seed, **({"train_steps": req.steps} if req.steps else {}))

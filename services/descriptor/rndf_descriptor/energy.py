@@ -47,7 +47,7 @@ class EnergyConfig:
     skew: float = 0.05
     occlusion: float = 0.3  # at most this fraction of a cloud is cut away
     augmentations: int = 8  # augmented copies of each demo, encoded once
-    ranking: float = 0.01  # weight (per mm of Chamfer) of the ranking term against gross errors
+    ranking: float = 0.01  # weight of the ranking term against gross errors (the Chamfer loss, in metres, is ~0.02)
     margin: float = 1.0
     refine_steps: int = 40
     seed: int = 0

@@ -19,7 +19,7 @@ import open3d as o3d
 import torch
 
 from rndf_protocol.errors import InvalidArgument
-from rndf_protocol.messages import Demo, Pose, Solution, SolveReply, SolveRequest
+from rndf_protocol.messages import Demo, Pose, Solution, SolveReply, SolveRequest, transform_points
 
 VOXEL_M = 0.005
 
@@ -103,9 +103,9 @@ class PoseRegression:
             B = demo.cloud_B[rng.choice(len(demo.cloud_B), 128)]
             for _ in range(augmentations):
                 M_A, M_B = _random_motion(rng), _random_motion(rng)
-                rows.append(self._features(_apply(M_A, demo.cloud_A), _apply(M_B, demo.cloud_B)))
-                pts.append(_apply(M_B, B))
-                truths.append(_apply(M_A @ demo.T_B.matrix, B))
+                rows.append(self._features(transform_points(M_A, demo.cloud_A), transform_points(M_B, demo.cloud_B)))
+                pts.append(transform_points(M_B, B))
+                truths.append(transform_points(M_A @ demo.T_B.matrix, B))
         X = torch.as_tensor(np.stack(rows), dtype=torch.float32)
         self.mean, self.std = X.mean(0), X.std(0) + 1e-6
         P, Y = (torch.as_tensor(np.stack(a), dtype=torch.float32) for a in (pts, truths))
@@ -172,7 +172,3 @@ def _random_motion(rng: np.random.Generator) -> np.ndarray:
     T[:3, :3] = Rotation.random(random_state=rng).as_matrix()
     T[:3, 3] = rng.uniform(-0.1, 0.1, 3)
     return T
-
-
-def _apply(T: np.ndarray, X: np.ndarray) -> np.ndarray:
-    return X @ T[:3, :3].T + T[:3, 3]

@@ -20,11 +20,11 @@ def upright_demos(demos: list, role: str) -> list:
     point, world axes): "upright on the table" as a relation of its own."""
     import numpy as np
 
-    from rndf_protocol.messages import Demo, Pose
+    from rndf_protocol.messages import Demo, Pose, transform_points
 
     out = []
     for d in demos:
-        cloud = d.cloud_A if role == "A" else d.cloud_B @ d.T_B.matrix[:3, :3].T + d.T_B.matrix[:3, 3]
+        cloud = d.cloud_A if role == "A" else transform_points(d.T_B.matrix, d.cloud_B)
         centre = cloud.mean(0)
         out.append(Demo(np.zeros((0, 3)), cloud, Pose.identity(), np.array([centre[0], centre[1], cloud[:, 2].min()])))
     return out

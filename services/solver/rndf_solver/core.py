@@ -22,6 +22,7 @@ from rndf_protocol.messages import (
     TasksRequest,
     TeachReply,
     TeachRequest,
+    transform_points,
 )
 from rndf_solver.backend import DescriptorBackend
 from rndf_solver.relational import SolveConfig, TeachConfig, solve, teach
@@ -89,7 +90,7 @@ class SolverCore:
             )
             reply = self.solve(sub)
             T = reply.T_B.matrix
-            clouds[step.B] = clouds[step.B] @ T[:3, :3].T + T[:3, 3]
+            clouds[step.B] = transform_points(T, clouds[step.B])
             moved[step.B] = T @ moved.get(step.B, np.eye(4))
             replies.append(reply)
         return SequenceReply({name: Pose(T, req.frame) for name, T in moved.items()}, replies, req.request_id)

@@ -32,6 +32,8 @@ from rndf_protocol.messages import (
     RefineRequest,
     Solution,
     SolveReply,
+    pair_version,
+    transform_points,
 )
 from rndf_solver.backend import DescriptorBackend
 from rndf_solver.taskfile import CompiledTask
@@ -82,17 +84,8 @@ def _distinct(poses: np.ndarray, n: int, min_angle_deg: float = 30.0, min_shift_
     return kept
 
 
-def pair_version(version_A: str, version_B: str) -> str:
-    """The model version a task depends on (one name when A and B share a model)."""
-    return version_A if version_A == version_B else f"{version_A}+{version_B}"
-
-
-def _apply(T: np.ndarray, X: np.ndarray) -> np.ndarray:
-    return X @ T[:3, :3].T + T[:3, 3]
-
-
 def _final_B(demo: Demo) -> np.ndarray:
-    return _apply(demo.T_B.matrix, demo.cloud_B)
+    return transform_points(demo.T_B.matrix, demo.cloud_B)
 
 
 def teach_frame(name: str, category: str, demos: list[Demo], backend: DescriptorBackend, cfg: TeachConfig = TeachConfig()) -> CompiledTask:
@@ -139,9 +132,9 @@ def teach(
         return reply.descriptors, reply.model_version
 
     def mean_A() -> np.ndarray:
-        return np.mean([describe(cat_A, d.cloud_A, _apply(T, X))[0] for d, T in zip(demos, poses, strict=True)], axis=0)
+        return np.mean([describe(cat_A, d.cloud_A, transform_points(T, X))[0] for d, T in zip(demos, poses, strict=True)], axis=0)
 
-    target_A, version_A = describe(cat_A, demos[0].cloud_A, _apply(poses[0], X))
+    target_A, version_A = describe(cat_A, demos[0].cloud_A, transform_points(poses[0], X))
     if not cfg.align:
         target_A = mean_A()
     for _ in range(cfg.rounds if cfg.align else 0):
@@ -149,7 +142,7 @@ def teach(
             reply = backend.localize(LocalizeRequest(cat_A, demos[i].cloud_A, X, target_A, seed=cfg.seed + i))
             poses[i] = reply.poses[0]
         target_A = mean_A()
-    described_B = [describe(cat_B, _final_B(d), _apply(T, X)) for d, T in zip(demos, poses, strict=True)]
+    described_B = [describe(cat_B, _final_B(d), transform_points(T, X)) for d, T in zip(demos, poses, strict=True)]
     target_B = np.mean([desc for desc, _ in described_B], axis=0)
     task = CompiledTask(name, dict(categories), X, target_A, target_B, pair_version(version_A, described_B[0][1]), time.time(), len(demos))
     if cfg.energy:
@@ -188,7 +181,9 @@ def solve(
     start = time.perf_counter()
     for k, frame in enumerate(frames):
         stage_B = backend.localize(
-            LocalizeRequest(task.categories["B"], clouds["B"], _apply(frame, task.query_points), task.target_B, seed=cfg.seed + 1 + k)
+            LocalizeRequest(
+                task.categories["B"], clouds["B"], transform_points(frame, task.query_points), task.target_B, seed=cfg.seed + 1 + k
+            )
         )
         if k == 0:
             scores["stage_B_loss"] = float(stage_B.losses[0])
