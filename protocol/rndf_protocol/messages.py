@@ -195,6 +195,9 @@ class RefineReply:
     energies: np.ndarray = field(metadata=array(None))
     model_version: str = ""
     timings: dict[str, float] = field(default_factory=dict)
+    order: np.ndarray = field(
+        default_factory=lambda: np.zeros(0, np.int64), metadata=array(None, dtype="int")
+    )  # index of each pose in the request
 
 
 # --- solver -------------------------------------------------------------------------------

@@ -173,7 +173,7 @@ class DescriptorCore:
                     raise InvalidArgument(f"terms[{i}].{exc}") from None
             terms.append(Term(model_A, latent, energy, None, term.weight))
             versions.append(pair_version(version_A, version_B))
-        poses, energies = refine(
+        poses, energies, order = refine(
             terms,
             model_B,
             latent_B,
@@ -183,4 +183,4 @@ class DescriptorCore:
             req.steps or self.energy.refine_steps,
             self.energy.points,
         )
-        return RefineReply(poses, energies, ",".join(dict.fromkeys(versions)), {"refine_s": time.perf_counter() - started})
+        return RefineReply(poses, energies, ",".join(dict.fromkeys(versions)), {"refine_s": time.perf_counter() - started}, order)

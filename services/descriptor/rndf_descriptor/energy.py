@@ -6,16 +6,18 @@ refinement of B's pose on it.
 p_i are B's points (farthest-point subset), f_A is A's descriptor field where B's points land
 under the candidate pose T, f_B is B's own (pose-invariant) descriptor of each point, and g a
 small MLP. Composition sums several such terms (one per relation, each against its own A) and
-can add a collision term: the mean depth of B's points inside each A by A's own NDF SDF.
+can add a clearance term: the fraction of B's points within 5 mm of an A's surface by A's own SDF.
 
 Training (per task, from its demos) is by unrolled gradient descent: B's final cloud is moved
 away by a random rigid perturbation (up to 5 cm, 15 deg about B's centroid), `unroll` descent
 steps with learned step sizes are taken on E, and the loss is the Chamfer distance between the
 refined and the demonstrated cloud, so a symmetric B (a bowl turned about its axis) is not
-penalised. A ranking term (the demonstrated pose scored below one turned by up to 180 deg, by a
-margin) lets the energy also choose among a search's candidates: descent alone never sees an
-upside-down bowl and scored one no worse than the right one. Clouds are augmented every step: skew (a random near-identity linear map applied to
-the pair), per-point noise, and occlusion (points behind a random plane dropped).
+penalised. A ranking term (poses from the demonstrated one to one turned anywhere, their energies
+in the order of their Chamfer distances, by a margin) lets the energy also choose among a
+search's candidates: descent alone never sees an upside-down bowl or a bottle tilted by 35 deg
+and scored them no worse than the right pose. Clouds are augmented every step: skew (a random
+near-identity linear map applied to the pair), per-point noise, and occlusion (points behind a
+random plane dropped). Refinement takes as many steps as training unrolls.
 """
 
 from __future__ import annotations
@@ -48,8 +50,8 @@ class EnergyConfig:
     occlusion: float = 0.3  # at most this fraction of a cloud is cut away
     augmentations: int = 8  # augmented copies of each demo, encoded once
     ranking: float = 0.01  # weight of the ranking term against gross errors (the Chamfer loss, in metres, is ~0.02)
-    margin: float = 1.0
-    refine_steps: int = 40
+    margin: float = 1.0  # energy units per centimetre of Chamfer gap between ranked poses
+    refine_steps: int = 5  # as many as the training unrolls: further, the descent leaves what it learnt
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -183,6 +185,29 @@ def _encode(model: NDF, cloud: np.ndarray, n_points: int) -> Latent:
     return model.encode(torch.from_numpy(normalize_density(cloud, n_points))[None].to(_device(model)))
 
 
+RANKING_ANGLES_DEG = (0.0, 15.0, 45.0, 180.0)  # how far the ranked poses are turned: truth, near, tilted, any
+RANKING_MIN_GAP_M = 0.005  # pairs whose Chamfer distances differ less are not ranked
+
+
+def _ranking_loss(term: Term, truth: Tensor, rng: np.random.Generator, perturbed, margin: float, count: bool = False) -> Tensor:
+    """Energies ordered as the poses' Chamfer distances to the demonstrated cloud are: the
+    demonstrated pose, a near one, a tilted one and one turned anywhere (upside down...), every
+    pair whose distances differ by more than RANKING_MIN_GAP_M, with a margin that grows with the
+    gap. A multi-start search hands the energy candidates 15-180 deg apart to choose from, so it
+    must rank there too, not only descend near the truth; Chamfer keeps a symmetric B's harmless
+    turns about its axis unpenalised. `count`: the fraction of pairs in order instead."""
+    poses = torch.stack([truth if a == 0 else perturbed(truth, rng, max_angle_deg=a) for a in RANKING_ANGLES_DEG])
+    chamfer = _chamfer(poses, truth[None].expand_as(poses))
+    energies = total_energy([term], poses, 0.0)
+    gap = chamfer[None, :] - chamfer[:, None]  # > 0 where pose i is closer than pose j
+    ranked = gap > RANKING_MIN_GAP_M
+    if count:
+        return ((energies[:, None] < energies[None, :]) & ranked).sum() / ranked.sum().clamp_min(1)
+    # margin in energy units per centimetre of Chamfer gap
+    violation = energies[:, None] - energies[None, :] + margin * gap / 0.01
+    return torch.nn.functional.softplus(violation)[ranked].mean() if bool(ranked.any()) else energies.sum() * 0
+
+
 def train_energy(
     model_A: NDF, model_B: NDF, pairs: list[tuple[np.ndarray, np.ndarray]], cfg: EnergyConfig = EnergyConfig(), n_points: int = 256
 ) -> tuple[PairEnergy, dict[str, float]]:
@@ -229,16 +254,12 @@ def train_energy(
         for _ in range(cfg.batch):
             term, truth = pool[int(rng.integers(len(pool)))]
             loss = loss + run(term, truth, perturbed(truth, rng), cfg.unroll, True) / cfg.batch
-            # ranking: the demonstrated pose must score below a grossly wrong one (a B turned far,
-            # e.g. upside down), so candidates of a multi-start search are told apart
-            wrong = perturbed(truth, rng, max_angle_deg=180.0)
-            pair = total_energy([term], torch.stack([truth, wrong]), 0.0)
-            loss = loss + cfg.ranking * torch.nn.functional.softplus(pair[0] - pair[1] + cfg.margin) / cfg.batch
+            loss = loss + cfg.ranking * _ranking_loss(term, truth, rng, perturbed, cfg.margin) / cfg.batch
         opt.zero_grad()
         loss.backward()
         opt.step()
     check = np.random.default_rng(cfg.seed + 1)
-    before, after, ranked = [], [], []
+    before, after, ranked, agreement = [], [], [], []
     for k in range(16):
         term, truth = held_out[k % len(held_out)]
         start = perturbed(truth, check)
@@ -246,12 +267,14 @@ def train_energy(
         after.append(float(run(term, truth, start, cfg.refine_steps, False).detach()))
         with torch.no_grad():
             pair = total_energy([term], torch.stack([truth, perturbed(truth, check, max_angle_deg=180.0)]), 0.0)
+            agreement.append(float(_ranking_loss(term, truth, check, perturbed, 0.0, count=True)))
         ranked.append(float(pair[0] < pair[1]))
     energy.eval()
     return energy, {
         "chamfer_perturbed_mm": 1000 * float(np.mean(before)),
         "chamfer_refined_mm": 1000 * float(np.mean(after)),
         "ranks_truth_first": float(np.mean(ranked)),  # demonstrated pose below a grossly wrong one
+        "ranking_agreement": float(np.mean(agreement)),  # pairs of poses ordered by energy as by Chamfer
         "train_s": time.time() - started,
     }
 
@@ -265,9 +288,9 @@ def refine(
     collision_weight: float,
     steps: int,
     n_points: int = 64,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Candidate poses (S, 4, 4) of B (start -> final) refined on the summed energy ->
-    (poses, energies), lowest energy first. `points_B`: B's cloud in its start pose, `latent_B`
+    (poses, energies, each one's index in `poses`), lowest energy first. `points_B`: B's cloud in its start pose, `latent_B`
     its encoding; each learned term gets B's own descriptors at the points the energy sums over."""
     device = latent_B.z.device
     pts = torch.from_numpy(normalize_density(points_B, n_points)).to(device)
@@ -290,4 +313,4 @@ def refine(
     U, _, Vt = np.linalg.svd(out[:, :3, :3])
     out[:, :3, :3] = U @ Vt
     order = np.argsort(final)
-    return out[order], final[order].astype(np.float64)
+    return out[order], final[order].astype(np.float64), order

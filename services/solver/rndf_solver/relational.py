@@ -11,7 +11,7 @@ Solve (eq. 5 and 6): localise the query set on the new A (stage A), which places
 points in the world; then find the pose of B whose field at those points matches B's targets
 (stage B): localising on B's start cloud gives P = T_B^-1. Stage B's best candidates are then
 refined on the energy (and, optionally, a collision term keeping B's points out of A), and
-ranked by it.
+ranked by it, those close to their frame's best stage-B loss first.
 """
 
 from __future__ import annotations
@@ -42,7 +42,10 @@ from rndf_solver.taskfile import CompiledTask
 @dataclass(frozen=True)
 class TeachConfig:
     query_points: int = 256
-    query_spread_m: float = 0.025  # std of the Gaussian cloud of query points around x_AB
+    # std of the Gaussian cloud of query points around x_AB, in units of B's radius (mean over
+    # the demos): the points must cover enough of B to pin down its orientation in stage B (at
+    # 2.5 cm, a bottle's base alone, bottles were placed lying down: docs/DESIGN.md)
+    query_spread: float = 1.0
     rounds: int = 2
     align: bool = True  # off (the no_alignment ablation): every demo keeps the labelled demo's query points
     energy: bool = True  # fit the pair energy (EBM) too
@@ -50,8 +53,8 @@ class TeachConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.query_points < 8 or self.rounds < 1 or self.query_spread_m <= 0 or self.energy_steps < 0:
-            raise ValueError("TeachConfig: query_points >= 8, rounds >= 1, query_spread_m > 0 and energy_steps >= 0 are required")
+        if self.query_points < 8 or self.rounds < 1 or self.query_spread <= 0 or self.energy_steps < 0:
+            raise ValueError("TeachConfig: query_points >= 8, rounds >= 1, query_spread > 0 and energy_steps >= 0 are required")
 
 
 @dataclass(frozen=True)
@@ -59,6 +62,10 @@ class SolveConfig:
     solutions: int = 3
     refine: bool = True  # EBM refinement of stage B's candidates (off: the no_ebm ablation)
     refine_candidates: int = 4  # of stage B's, per task frame
+    # refined candidates are ranked by energy, those whose stage-B loss is within this fraction
+    # of their frame's best first: the energy tells candidates 15-35 deg apart less reliably than
+    # the descriptors do (it chose bottles tilted 16-35 deg, 12-30 % above the best loss)
+    refine_within: float = 0.05
     frame_hypotheses: int = 2  # distinct stage-A frames taken on to stage B when an energy ranks them
     collision_weight: float = 0.0
     seed: int = 0
@@ -66,6 +73,8 @@ class SolveConfig:
     def __post_init__(self) -> None:
         if self.solutions < 1 or self.refine_candidates < 1 or self.frame_hypotheses < 1 or self.collision_weight < 0:
             raise ValueError("SolveConfig: solutions, refine_candidates, frame_hypotheses >= 1 and collision_weight >= 0 are required")
+        if self.refine_within < 0:
+            raise ValueError(f"SolveConfig.refine_within: a fraction >= 0, got {self.refine_within}")
 
 
 def _distinct(poses: np.ndarray, n: int, min_angle_deg: float = 30.0, min_shift_m: float = 0.02) -> list[np.ndarray]:
@@ -88,12 +97,17 @@ def _final_B(demo: Demo) -> np.ndarray:
     return transform_points(demo.T_B.matrix, demo.cloud_B)
 
 
+def _query_cloud(demos: list[Demo], cfg: TeachConfig) -> np.ndarray:
+    """The task frame's query points: a Gaussian around x_AB as spread as B is."""
+    radius = np.mean([np.linalg.norm(d.cloud_B - d.cloud_B.mean(0), axis=1).max() for d in demos])
+    return np.random.default_rng(cfg.seed).normal(0.0, cfg.query_spread * radius, (cfg.query_points, 3))
+
+
 def teach_frame(name: str, category: str, demos: list[Demo], backend: DescriptorBackend, cfg: TeachConfig = TeachConfig()) -> CompiledTask:
     """A relation of B to a fixed frame instead of to an object A (e.g. upright on the table):
     every demo's keypoint is that frame's origin (axes: the demo's world axes), B is described
     there in its final pose; solving needs where the frame goes (`place_frame`)."""
-    rng = np.random.default_rng(cfg.seed)
-    X = rng.normal(0.0, cfg.query_spread_m, (cfg.query_points, 3))
+    X = _query_cloud(demos, cfg)
     described = []
     for i, d in enumerate(demos):
         if d.keypoint is None:
@@ -119,9 +133,8 @@ def teach(
         raise InvalidArgument("demos: one demo must carry the labelled keypoint x_AB")
     ref = labelled[0]
     demos = [demos[ref], *demos[:ref], *demos[ref + 1 :]]  # the labelled demo defines the frame
-    rng = np.random.default_rng(cfg.seed)
     centre = demos[0].keypoint
-    X = rng.normal(0.0, cfg.query_spread_m, (cfg.query_points, 3))  # task frame: centred on x_AB
+    X = _query_cloud(demos, cfg)  # task frame: centred on x_AB
     poses = [np.eye(4) for _ in demos]
     for T in poses:
         T[:3, 3] = centre
@@ -177,7 +190,7 @@ def solve(
         raise InvalidArgument(f"place_frame: task {task.name!r} relates B to a fixed frame; say where that frame goes")
     else:
         frames = [place_frame]
-    pooled, pooled_scores = [], []
+    pooled, pooled_scores, close = [], [], []
     start = time.perf_counter()
     for k, frame in enumerate(frames):
         stage_B = backend.localize(
@@ -190,6 +203,7 @@ def solve(
         n = cfg.refine_candidates if refine else len(stage_B.poses)
         pooled.append(np.linalg.inv(stage_B.poses[:n]))
         pooled_scores.append(stage_B.losses[:n])
+        close.append(stage_B.losses[:n] <= stage_B.losses[0] * (1 + cfg.refine_within))
     timings["stage_B_s"] = time.perf_counter() - start
     candidates, ranking = np.concatenate(pooled), np.concatenate(pooled_scores)
     if refine:
@@ -205,7 +219,11 @@ def solve(
             )
         )
         timings["refine_s"] = time.perf_counter() - start
-        candidates, ranking = refined.poses, refined.energies
+        # by energy, but those far above their stage B's best loss after all the close ones (a
+        # descriptor service older than `order` ranks by energy alone)
+        far = ~np.concatenate(close)[refined.order] if len(refined.order) == len(refined.poses) else np.zeros(len(refined.poses), bool)
+        order = np.lexsort((refined.energies, far))
+        candidates, ranking = refined.poses[order], refined.energies[order]
         scores["energy"] = float(ranking[0])
     ranked = [Solution(Pose(T), float(score)) for T, score in zip(candidates[: cfg.solutions], ranking[: cfg.solutions], strict=True)]
     model_version = pair_version(stage_A.model_version, stage_B.model_version) if has_A else stage_B.model_version

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from rndf_descriptor.core import DescriptorCore
 from rndf_protocol import InvalidArgument, NotFound
@@ -133,3 +134,51 @@ def test_distinct_frames_skip_near_duplicates():
     kept = _distinct(poses, 2)
     assert len(kept) == 2 and np.allclose(kept[1], poses[2])
     assert len(_distinct(poses, 5)) == 3 and len(_distinct(poses, 1)) == 1
+
+
+def test_query_points_spread_as_far_as_B_reaches(taught):
+    """The query cloud's spread follows B's size: a Gaussian whose std is B's radius."""
+    core, demos = taught
+    task = core.registry.get("bowl_small")
+    radius = np.mean([np.linalg.norm(d.cloud_B - d.cloud_B.mean(0), axis=1).max() for d in demos[:3]])
+    spread = task.query_points.std(0).mean()
+    assert 0.85 * radius < spread < 1.15 * radius, f"query std {spread * 1000:.0f} mm for B of radius {radius * 1000:.0f} mm"
+    with pytest.raises(ValueError, match="query_spread"):
+        TeachConfig(query_spread=0.0)
+
+
+class _ScriptedBackend:
+    """Stage B finds two upright candidates and a far worse tilted one; the energy prefers the
+    tilted one (as a task's energy did for bottles)."""
+
+    def __init__(self) -> None:
+        self.tilted = np.eye(4)
+        self.tilted[:3, :3] = Rotation.from_euler("x", 35, degrees=True).as_matrix()
+
+    def localize(self, req):
+        from rndf_protocol.messages import LocalizeReply
+
+        if req.category == "container":
+            return LocalizeReply(np.eye(4)[None], np.array([1.0]), "v")
+        return LocalizeReply(np.stack([np.eye(4), np.eye(4), self.tilted]), np.array([2.0, 2.05, 2.6]), "v")
+
+    def refine(self, req):
+        from rndf_protocol.messages import RefineReply
+
+        energies = np.array([-1.0, -1.1, -2.0])  # lowest for the tilted one
+        order = np.argsort(energies)
+        return RefineReply(req.poses[order], energies[order], "v", {}, order)
+
+
+def test_energy_ranks_only_among_candidates_close_to_the_best_descriptor_loss():
+    from rndf_solver.relational import SolveConfig, solve
+    from rndf_solver.taskfile import CompiledTask
+
+    X = np.zeros((8, 3))
+    task = CompiledTask("t", {"A": "container", "B": "bottle"}, X, np.zeros((8, 4)), np.zeros((8, 4)), "v", energy=np.ones(3))
+    clouds = {"A": np.zeros((50, 3)), "B": np.zeros((50, 3))}
+    reply = solve(task, clouds, _ScriptedBackend(), SolveConfig(refine_candidates=3, frame_hypotheses=1))
+    assert np.allclose(reply.T_B.matrix, np.eye(4)), "the tilted candidate, 30 % above the best loss, was ranked first"
+    assert [s.score for s in reply.solutions] == [-1.1, -1.0, -2.0]
+    loose = solve(task, clouds, _ScriptedBackend(), SolveConfig(refine_candidates=3, frame_hypotheses=1, refine_within=1.0))
+    assert loose.solutions[0].score == -2.0
