@@ -338,6 +338,7 @@ class PlanRequest:
     linear: list[bool] = field(default_factory=list)  # per waypoint: reach it along a straight tool line
     gripper: list[float] = field(default_factory=list)  # per waypoint: opening width once there (m)
     carried: np.ndarray | None = field(default=None, metadata=array(None, 3))  # held object's points, tool frame
+    gripper_start: float | None = None  # opening width held on the way to the first waypoint (m); None: open
 
 
 @dataclass

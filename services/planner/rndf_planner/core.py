@@ -64,8 +64,11 @@ class PlannerCore:
         obstacles = np.zeros((0, 3)) if req.obstacles is None else np.asarray(req.obstacles, float)
         scene = Scene(self.robot, obstacles, self.cfg.table_height, req.carried)
         rng = np.random.default_rng(0)
-        path, widths = [q], [self.cfg.open_width]
-        width = self.cfg.open_width
+        # a plan that starts while holding something (a place) must not open on its way
+        width = self.cfg.open_width if req.gripper_start is None else float(req.gripper_start)
+        if not 0.0 <= width <= self.cfg.open_width:
+            raise InvalidArgument(f"gripper_start: a width in [0, {self.cfg.open_width}] m, got {width}")
+        path, widths = [q], [width]
         for k, pose in enumerate(req.waypoints):
             if req.linear and req.linear[k]:
                 segment = self._linear(scene, q, pose.matrix, k)

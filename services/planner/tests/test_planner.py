@@ -73,6 +73,20 @@ def test_straight_final_approach_and_gripper_channel(core):
     assert traj.gripper[0] == pytest.approx(0.08) and traj.gripper[-1] == pytest.approx(0.02)
 
 
+def test_a_plan_that_starts_holding_keeps_the_gripper_closed_until_told(core):
+    """A place starts with the object in hand: the gripper stays at `gripper_start` on the way
+    and opens only where the waypoints say (it used to open at once and drop the object)."""
+    pre, place = _down(0.55, 0.1, 0.85), _down(0.55, 0.1, 0.78)
+    reply = core.plan(PlanRequest(HOME, [pre, place, pre], linear=[False, True, True], gripper=[0.0, 0.08, 0.08], gripper_start=0.0))
+    traj = reply.trajectory
+    tcp = np.array([core.robot.fk(q)[:3, 3] for q in traj.positions])
+    opened = int(np.argmax(traj.gripper > 0.0))
+    assert opened > 0 and np.all(traj.gripper[:opened] == 0.0)
+    assert np.linalg.norm(tcp[opened] - place.matrix[:3, 3]) < 0.005, "it opened before reaching the place pose"
+    with pytest.raises(InvalidArgument, match="gripper_start"):
+        core.plan(PlanRequest(HOME, [pre], gripper_start=0.5))
+
+
 def test_bad_requests(core):
     with pytest.raises(InvalidArgument, match="waypoints"):
         core.plan(PlanRequest(HOME, []))

@@ -170,6 +170,7 @@ def plan_pick_and_place(
                     [False, True, True, True],
                     [0.0, 0.0, 0.08, 0.08],
                     carried,
+                    gripper_start=0.0,  # holding B all the way to the place
                 ),
                 PlanReply,
                 timeout,
