@@ -29,7 +29,7 @@ results: setup
 	$(VENV)/bin/rndf report ndf --save docs/results/ndf.json
 	$(VENV)/bin/rndf report localize --problems 4 --save docs/results/localize.json
 	$(VENV)/bin/rndf eval-grasp --trials 10 --save docs/results/grasp.json
-	$(VENV)/bin/rndf eval --all --force --trials 10
+	$(VENV)/bin/rndf eval --all --force --trials 20
 
 # Re-teach the shipped tasks (after the NDF weights change).
 tasks: setup
