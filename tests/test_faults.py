@@ -7,6 +7,7 @@ import os
 import signal
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -59,9 +60,17 @@ def test_descriptor_killed_during_a_solve(client):
         except RndfError as exc:
             outcome.append((exc, time.monotonic() - start))
 
+    def cpu_ticks() -> int:  # the descriptor's user + system time, in clock ticks
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return int(fields[11]) + int(fields[12])
+
+    idle = cpu_ticks()
     worker = threading.Thread(target=solve)
     worker.start()
-    time.sleep(1.0)
+    # kill it once it is working on this solve (a fixed sleep raced solves that now take ~1 s)
+    busy_by = time.monotonic() + 30
+    while cpu_ticks() < idle + 5 and time.monotonic() < busy_by:
+        time.sleep(0.01)
     os.kill(pid, signal.SIGKILL)
     worker.join(90)
     error, seconds = outcome[0]
