@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from rndf_protocol.messages import transform_points
+
 
 def backproject(
     depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray, mask: np.ndarray | None = None, near: float = 0.05, far: float = 3.0
@@ -21,4 +23,4 @@ def backproject(
     x = (u[valid] + 0.5 - K[0, 2]) * z / K[0, 0]
     y = (v[valid] + 0.5 - K[1, 2]) * z / K[1, 1]
     cam = np.column_stack([x, y, z])
-    return cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+    return transform_points(T_world_cam, cam)

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from rndf_protocol.messages import transform_points
+
 URDF = Path(__file__).with_name("robot") / "panda.urdf"
 TCP_FRAME = "panda_grasptarget"  # z: approach, y: finger closing axis, between the fingertips
 HOME = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
@@ -55,7 +57,7 @@ class Panda:
         """(K, 3) world centres and (K,) radii of the collision spheres at q."""
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
         centres = [self.data.oMf[f].act(o) for f, o, _ in self._sphere_frames]
-        world = np.asarray(centres) @ self.T_world_base[:3, :3].T + self.T_world_base[:3, 3]
+        world = transform_points(self.T_world_base, np.asarray(centres))
         return world, np.array([r for _, _, r in self._sphere_frames])
 
     def ik(

@@ -17,6 +17,7 @@ from scipy.spatial import cKDTree
 
 from rndf_planner.kinematics import Panda
 from rndf_protocol.errors import InvalidArgument
+from rndf_protocol.messages import transform_points
 
 # Franka's published acceleration limits (rad/s^2); both limits are scaled for a gentle motion
 ACCELERATION_LIMIT = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
@@ -41,7 +42,7 @@ class Scene:
             return False
         if self.carried is not None:
             T = self.robot.fk(q)
-            pts = self.carried @ T[:3, :3].T + T[:3, 3]
+            pts = transform_points(T, self.carried)
             if np.any(pts[:, 2] < self.table_height + 0.003):
                 return False
             if self.tree is not None and np.any(self.tree.query(pts)[0] < 0.005):

@@ -39,6 +39,7 @@ from rndf_protocol.messages import (
     SegmentRequest,
     SolveReply,
     SolveRequest,
+    transform_points,
 )
 from rndf_protocol.transport import SessionConfig, call, live_services, open_session
 from rndf_sim.objects import SPLITS
@@ -142,7 +143,7 @@ def plan_pick_and_place(
     """Pick: above the grasp, straight down the approach, close, lift. Place: the carried object
     to its pre-place pose (backed off along `clear_approach`), straight in, open, straight back
     out. The first grasp (by score) whose whole motion plans is used."""
-    B_placed = clouds["B"] @ T_B[:3, :3].T + T_B[:3, 3]
+    B_placed = transform_points(T_B, clouds["B"])
     approach = clear_approach(clouds["A"], B_placed)
     errors = []
     for g in grasps:
@@ -206,7 +207,7 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording:
         if recording is not None:
             for role, cloud in seg.clouds.items():
                 recording.cloud(role, cloud)
-            recording.cloud("B_solved", seg.clouds["B"] @ solved.T_B.matrix[:3, :3].T + solved.T_B.matrix[:3, 3])
+            recording.cloud("B_solved", transform_points(solved.T_B.matrix, seg.clouds["B"]))
             recording.pose("T_B", solved.T_B.matrix)
         grasps = ep.run(
             "grasp",
