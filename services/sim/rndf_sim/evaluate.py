@@ -39,6 +39,14 @@ def placement_error_mm(rel: Relation, A: ObjectInstance, T_A: np.ndarray, B: Obj
     return float(np.linalg.norm(targets - point, axis=1).min() * 1000)
 
 
+def _fixed_upright(world: World, A: ObjectInstance, rng: np.random.Generator, xy: np.ndarray) -> np.ndarray:
+    """A standing upright on the table at xy, held fixed (as a real A on a table is)."""
+    T_A = world.place_upright("A", A, rng, xy=xy)
+    world.remove("A")
+    world.add_object("A", A, T_A, fixed=True)
+    return T_A
+
+
 def run_trials(
     task: str,
     setting: str,
@@ -65,9 +73,7 @@ def run_trials(
             for role in list(world.objects):
                 world.remove(role)
             if setting == "upright":
-                T_A = world.place_upright("A", A, rng, xy=np.array([0.55, 0.18]) + rng.uniform(-0.03, 0.03, 2))
-                world.remove("A")
-                world.add_object("A", A, T_A, fixed=True)
+                T_A = _fixed_upright(world, A, rng, np.array([0.55, 0.18]) + rng.uniform(-0.03, 0.03, 2))
                 T_start = world.place_upright("B", B, rng, xy=np.array([0.55, -0.18]) + rng.uniform(-0.03, 0.03, 2))
             else:
                 T_A = world.place_arbitrary("A", A, rng, centre=np.array([0.55, 0.18, 0.85]))
@@ -86,9 +92,7 @@ def run_trials(
                 # success is a property of the pair's relative pose: judge it with A set upright
                 # on the table and B carried along (gravity would drag any pair off a tilted A)
                 world.remove("A")
-                T_up = world.place_upright("A", A, rng, xy=np.array([0.55, 0.18]))
-                world.remove("A")
-                world.add_object("A", A, T_up, fixed=True)
+                T_up = _fixed_upright(world, A, rng, np.array([0.55, 0.18]))
                 T_B = T_up @ np.linalg.inv(T_A) @ T_B
                 T_A = T_up
             world.add_object("B", B, T_B)
