@@ -189,23 +189,29 @@ RANKING_ANGLES_DEG = (0.0, 15.0, 45.0, 180.0)  # how far the ranked poses are tu
 RANKING_MIN_GAP_M = 0.005  # pairs whose Chamfer distances differ less are not ranked
 
 
-def _ranking_loss(term: Term, truth: Tensor, rng: np.random.Generator, perturbed, margin: float, count: bool = False) -> Tensor:
-    """Energies ordered as the poses' Chamfer distances to the demonstrated cloud are: the
-    demonstrated pose, a near one, a tilted one and one turned anywhere (upside down...), every
-    pair whose distances differ by more than RANKING_MIN_GAP_M, with a margin that grows with the
-    gap. A multi-start search hands the energy candidates 15-180 deg apart to choose from, so it
-    must rank there too, not only descend near the truth; Chamfer keeps a symmetric B's harmless
-    turns about its axis unpenalised. `count`: the fraction of pairs in order instead."""
+def _ranked_poses(term: Term, truth: Tensor, rng: np.random.Generator, perturbed) -> tuple[Tensor, Tensor, Tensor]:
+    """The demonstrated pose, a near one, a tilted one and one turned anywhere (upside down...):
+    (their energies (P,), Chamfer gaps (P, P), > 0 where pose i is closer to the demonstrated
+    cloud than pose j, and which pairs are ranked: gaps above RANKING_MIN_GAP_M). A multi-start
+    search hands the energy candidates 15-180 deg apart to choose from, so it must rank there
+    too, not only descend near the truth; Chamfer keeps a symmetric B's harmless turns about its
+    axis unpenalised."""
     poses = torch.stack([truth if a == 0 else perturbed(truth, rng, max_angle_deg=a) for a in RANKING_ANGLES_DEG])
     chamfer = _chamfer(poses, truth[None].expand_as(poses))
-    energies = total_energy([term], poses, 0.0)
-    gap = chamfer[None, :] - chamfer[:, None]  # > 0 where pose i is closer than pose j
-    ranked = gap > RANKING_MIN_GAP_M
-    if count:
-        return ((energies[:, None] < energies[None, :]) & ranked).sum() / ranked.sum().clamp_min(1)
-    # margin in energy units per centimetre of Chamfer gap
+    gap = chamfer[None, :] - chamfer[:, None]
+    return total_energy([term], poses, 0.0), gap, gap > RANKING_MIN_GAP_M
+
+
+def _ranking_loss(energies: Tensor, gap: Tensor, ranked: Tensor, margin: float) -> Tensor:
+    """Energies in the order of the poses' Chamfer distances, by a margin in energy units per
+    centimetre of Chamfer gap."""
     violation = energies[:, None] - energies[None, :] + margin * gap / 0.01
     return torch.nn.functional.softplus(violation)[ranked].mean() if bool(ranked.any()) else energies.sum() * 0
+
+
+def _ranking_agreement(energies: Tensor, ranked: Tensor) -> float:
+    """The fraction of ranked pairs whose energies are in order."""
+    return float(((energies[:, None] < energies[None, :]) & ranked).sum() / ranked.sum().clamp_min(1))
 
 
 def train_energy(
@@ -254,7 +260,7 @@ def train_energy(
         for _ in range(cfg.batch):
             term, truth = pool[int(rng.integers(len(pool)))]
             loss = loss + run(term, truth, perturbed(truth, rng), cfg.unroll, True) / cfg.batch
-            loss = loss + cfg.ranking * _ranking_loss(term, truth, rng, perturbed, cfg.margin) / cfg.batch
+            loss = loss + cfg.ranking * _ranking_loss(*_ranked_poses(term, truth, rng, perturbed), cfg.margin) / cfg.batch
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -267,7 +273,8 @@ def train_energy(
         after.append(float(run(term, truth, start, cfg.refine_steps, False).detach()))
         with torch.no_grad():
             pair = total_energy([term], torch.stack([truth, perturbed(truth, check, max_angle_deg=180.0)]), 0.0)
-            agreement.append(float(_ranking_loss(term, truth, check, perturbed, 0.0, count=True)))
+            energies, _, ranked_pairs = _ranked_poses(term, truth, check, perturbed)
+            agreement.append(_ranking_agreement(energies, ranked_pairs))
         ranked.append(float(pair[0] < pair[1]))
     energy.eval()
     return energy, {
