@@ -316,7 +316,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     be.add_argument("--save", default=None)
     be.set_defaults(func=_bench)
     de = sub.add_parser("demo", help="one simulated pick-and-place episode through the services")
-    de.add_argument("--task", default="bottle_in_container", choices=list(TASKS), help="default: the task that runs end to end most reliably today")
+    de.add_argument(
+        "--task", default="bottle_in_container", choices=list(TASKS), help="default: the task that runs end to end most reliably today"
+    )
     de.add_argument("--seed", type=int, default=0)
     de.add_argument("--connect", default=None, help="use the stack behind this router endpoint")
     de.add_argument("--json", action="store_true")
