@@ -22,6 +22,7 @@ def _train(args: argparse.Namespace) -> int:
         max_steps=args.steps,
         max_minutes=args.minutes,
         batch=args.batch,
+        points=args.points,
         threads=args.threads,
         seed=args.seed,
     )
@@ -80,6 +81,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     train.add_argument("--steps", type=int, default=12000)
     train.add_argument("--minutes", type=float, default=120.0)
     train.add_argument("--batch", type=int, default=16)
+    train.add_argument("--points", type=int, default=256, help="cloud size after density normalisation (thin parts need more)")
     train.add_argument("--threads", type=int, default=2)
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--export-only", action="store_true", help="no training: figures, plot and weights from the last checkpoint")

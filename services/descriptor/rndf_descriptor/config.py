@@ -11,7 +11,6 @@ from rndf_protocol.config import ServiceConfig
 class DescriptorConfig(ServiceConfig):
     device: str = "auto"  # auto | cpu | cuda
     weights: str = ""  # a .safetensors path; empty = every file shipped in rndf_descriptor/weights/
-    points: int = 256  # cloud size after density normalisation, as in training
     threads: int = 2
     min_points: int = 32  # fewer points than this cannot describe a shape
 
@@ -19,6 +18,6 @@ class DescriptorConfig(ServiceConfig):
         super().__post_init__()
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"DescriptorConfig.device: must be auto, cpu or cuda, got {self.device!r}")
-        for name in ("points", "threads", "min_points"):
+        for name in ("threads", "min_points"):
             if getattr(self, name) < 1:
                 raise ValueError(f"DescriptorConfig.{name}: must be at least 1, got {getattr(self, name)}")

@@ -49,7 +49,6 @@ class DescriptorCore:
         self,
         weights: str | Path = "",
         device: str = "auto",
-        points: int = 256,
         min_points: int = 32,
         search: LocalizeConfig = LocalizeConfig(),
         energy: EnergyConfig = EnergyConfig(),
@@ -58,7 +57,6 @@ class DescriptorCore:
         self.search = search
         self.energy = energy
         self.batcher = Batcher()
-        self.points = points
         self.min_points = min_points
         self.models: dict[str, tuple[NDF, str]] = load_category_models(weights, self.device)
 
@@ -87,14 +85,14 @@ class DescriptorCore:
             raise InvalidArgument(f"{name}: the cloud spans {extent:.4f} m; expected one object in metres (1 mm - 2 m)")
         return points
 
-    def prepare(self, points: np.ndarray) -> torch.Tensor:
-        """Validate and density-normalise one cloud -> (1, P, 3) tensor on the device."""
-        return torch.from_numpy(normalize_density(self.check(points), self.points))[None].to(self.device)
+    def prepare(self, points: np.ndarray, model: NDF) -> torch.Tensor:
+        """Validate and density-normalise one cloud as `model` was trained -> (1, P, 3) tensor on the device."""
+        return torch.from_numpy(normalize_density(self.check(points), model.input_points))[None].to(self.device)
 
     def latent(self, category: str, points: np.ndarray, queries: np.ndarray | None = None) -> tuple[NDF, Latent, torch.Tensor | None, str]:
         """Encode (and describe `queries`), batched with concurrent callers."""
-        cloud = self.prepare(points)
         model, version = self.model(category)
+        cloud = self.prepare(points, model)
         q = None if queries is None else torch.as_tensor(np.asarray(queries, np.float32), device=self.device)[None]
         latent, desc = self.batcher.submit(model, cloud, q)
         return model, latent, desc, version
@@ -145,7 +143,7 @@ class DescriptorCore:
             for i, d in enumerate(req.demos)
         ]
         cfg = replace(self.energy, seed=req.seed, **({"train_steps": req.steps} if req.steps else {}))
-        energy, figures = train_energy(model_A, model_B, pairs, cfg, self.points)
+        energy, figures = train_energy(model_A, model_B, pairs, cfg)
         return EnergyTrainReply(energy.flat(), cfg.hidden, figures, pair_version(version_A, version_B))
 
     def refine(self, req: RefineRequest) -> RefineReply:
@@ -159,12 +157,12 @@ class DescriptorCore:
         model_B, version_B = self.model(req.category)
         points_B = self.check(req.points)
         with torch.no_grad():
-            latent_B = model_B.encode(self.prepare(points_B))
+            latent_B = model_B.encode(self.prepare(points_B, model_B))
         terms, versions = [], []
         for i, term in enumerate(req.terms):
             model_A, version_A = self.model(term.category)
             with torch.no_grad():
-                latent = model_A.encode(self.prepare(self.check(term.points, f"terms[{i}].points")))
+                latent = model_A.encode(self.prepare(self.check(term.points, f"terms[{i}].points"), model_A))
             energy = None
             if term.parameters is not None and len(term.parameters):
                 try:

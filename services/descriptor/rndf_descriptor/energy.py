@@ -181,8 +181,8 @@ def _device(model: NDF) -> torch.device:
     return next(model.parameters()).device
 
 
-def _encode(model: NDF, cloud: np.ndarray, n_points: int) -> Latent:
-    return model.encode(torch.from_numpy(normalize_density(cloud, n_points))[None].to(_device(model)))
+def _encode(model: NDF, cloud: np.ndarray) -> Latent:
+    return model.encode(torch.from_numpy(normalize_density(cloud, model.input_points))[None].to(_device(model)))
 
 
 RANKING_ANGLES_DEG = (0.0, 15.0, 45.0, 180.0)  # how far the ranked poses are turned: truth, near, tilted, any
@@ -215,7 +215,7 @@ def _ranking_agreement(energies: Tensor, ranked: Tensor) -> float:
 
 
 def train_energy(
-    model_A: NDF, model_B: NDF, pairs: list[tuple[np.ndarray, np.ndarray]], cfg: EnergyConfig = EnergyConfig(), n_points: int = 256
+    model_A: NDF, model_B: NDF, pairs: list[tuple[np.ndarray, np.ndarray]], cfg: EnergyConfig = EnergyConfig()
 ) -> tuple[PairEnergy, dict[str, float]]:
     """pairs: (cloud A, cloud B in its demonstrated final pose), same frame. -> energy, figures
     (Chamfer to the demonstrated cloud before and after refinement, on fresh perturbations of
@@ -231,8 +231,8 @@ def train_energy(
 
     def encoded(A: np.ndarray, B: np.ndarray, rng: np.random.Generator) -> tuple[Term, Tensor]:
         with torch.no_grad():
-            latent_A = _encode(model_A, A, n_points)
-            latent_B = _encode(model_B, B, n_points)
+            latent_A = _encode(model_A, A)
+            latent_B = _encode(model_B, B)
             pts_B = torch.from_numpy(normalize_density(B, cfg.points, seed=int(rng.integers(2**31)))).to(_device(model_B))
             desc_B = model_B.descriptors(latent_B, pts_B[None])[0]
         return Term(model_A, latent_A, energy, desc_B), pts_B

@@ -17,6 +17,8 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import Tensor, nn
 
+from rndf_descriptor.density import DEFAULT_POINTS
+
 EPS = 1e-6
 
 
@@ -159,9 +161,11 @@ class Latent:
 
 
 class NDF(nn.Module):
-    def __init__(self, cfg: NDFConfig = NDFConfig()) -> None:
+    def __init__(self, cfg: NDFConfig = NDFConfig(), input_points: int = DEFAULT_POINTS) -> None:
         super().__init__()
         self.cfg = cfg
+        # the cloud size it was trained on: every cloud it encodes is density-normalised to it
+        self.input_points = input_points
         self.encoder = VNPointNetEncoder(cfg)
         self.decoder = InvariantDecoder(cfg)
 

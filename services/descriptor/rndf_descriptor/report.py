@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from rndf_descriptor.density import DEFAULT_POINTS, normalize_density
+from rndf_descriptor.density import normalize_density
 from rndf_descriptor.model import NDF
 from rndf_descriptor.training import CloudSet, evaluate_sdf
 from rndf_descriptor.weights import WEIGHTS_DIR, load_category_models
@@ -80,7 +80,7 @@ def _keypoint_errors(model: NDF, data_dir: Path, category: str, pairs: int) -> l
         names = list(d["keypoint_names"])
         keypoints, raw = d["keypoints"], d["points"]
         instances = d["instances"]
-    clouds = [normalize_density(c, DEFAULT_POINTS, seed=i) for i, c in enumerate(raw[: 2 * pairs + 8])]
+    clouds = [normalize_density(c, model.input_points, seed=i) for i, c in enumerate(raw[: 2 * pairs + 8])]
     kp = TRANSFER_KEYPOINT[category]
     truth_cols = [i for i, n in enumerate(names) if (n.endswith("_tip") if category == "rack" else n == kp)]
     src_col = names.index(kp)
@@ -108,7 +108,7 @@ def _real_figures(model: NDF, category: str, real_dir: Path, seed: int = 0) -> d
     sdf_errs, transfer = [], []
     for obj in objs:
         sample = make_sample(obj, rng)
-        cloud = normalize_density(sample["points"], 256)
+        cloud = normalize_density(sample["points"], model.input_points)
         q = torch.from_numpy(sample["queries"][None])
         pred = model(torch.from_numpy(cloud[None]), q)[0].numpy()
         near = np.abs(sample["sdf"]) < 0.005
@@ -117,7 +117,7 @@ def _real_figures(model: NDF, category: str, real_dir: Path, seed: int = 0) -> d
         truth = sample["keypoints"]["top_centre"]
         src_obj = make_object(category, SPLITS["test"][0])
         src = make_sample(src_obj, rng)
-        found = transfer_point(model, normalize_density(src["points"], 256), src["keypoints"][kp], cloud)
+        found = transfer_point(model, normalize_density(src["points"], model.input_points), src["keypoints"][kp], cloud)
         transfer.append(float(np.linalg.norm(found - truth) * 1000))
     return {
         "objects": [o.name for o in objs],

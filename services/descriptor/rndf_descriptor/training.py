@@ -35,6 +35,7 @@ class TrainConfig:
     init: Path | None = None  # weights to start from when there is no checkpoint (fine-tuning)
     batch: int = 16
     queries: int = 512
+    points: int = DEFAULT_POINTS  # cloud size after density normalisation; shipped with the weights
     lr: float = 5e-4
     max_steps: int = 20000
     max_minutes: float = 120.0
@@ -48,7 +49,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if not self.categories:
             raise ValueError("categories: at least one is needed")
-        for name in ("batch", "queries", "max_steps", "checkpoint_every", "eval_every", "log_every", "threads"):
+        for name in ("batch", "queries", "points", "max_steps", "checkpoint_every", "eval_every", "log_every", "threads"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"TrainConfig.{name}: must be positive, got {getattr(self, name)}")
 
@@ -165,9 +166,9 @@ def train(cfg: TrainConfig) -> dict:
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     cfg.run_dir.mkdir(parents=True, exist_ok=True)
-    train_set = CloudSet(cfg.data_dir, "train", cfg.categories)
-    test_set = CloudSet(cfg.data_dir, "test", cfg.categories)
-    model = NDF(cfg.model)
+    train_set = CloudSet(cfg.data_dir, "train", cfg.categories, cfg.points)
+    test_set = CloudSet(cfg.data_dir, "test", cfg.categories, cfg.points)
+    model = NDF(cfg.model, cfg.points)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     ckpt_path = cfg.run_dir / "checkpoint.pt"
     step, history, elapsed = 0, [], 0.0
@@ -234,14 +235,20 @@ def export(cfg: TrainConfig, model: NDF | None = None, test_set: CloudSet | None
     run's last checkpoint (`rndf train ndf --export-only` does just this)."""
     state = torch.load(cfg.run_dir / "checkpoint.pt", weights_only=False)
     if model is None:
-        model = NDF(cfg.model)
+        model = NDF(cfg.model, cfg.points)
         model.load_state_dict(state["model"])
     model.eval()
-    test_set = test_set or CloudSet(cfg.data_dir, "test", cfg.categories)
+    test_set = test_set or CloudSet(cfg.data_dir, "test", cfg.categories, cfg.points)
     figures = evaluate_sdf(model, test_set, samples=512)
     history = [h for h in state["history"] if h["step"] < state["step"] or "loss" in h] + [{"step": state["step"], **figures}]
     _plot(history, cfg.run_dir / "loss.png")
-    summary = {"step": state["step"], "minutes": round(state["elapsed_s"] / 60, 1), "categories": list(cfg.categories), **figures}
+    summary = {
+        "step": state["step"],
+        "minutes": round(state["elapsed_s"] / 60, 1),
+        "categories": list(cfg.categories),
+        "points": cfg.points,
+        **figures,
+    }
     if cfg.out is not None:
         save_weights(model, cfg.out, {"training": summary, "train_config": {k: str(v) for k, v in asdict(cfg).items() if k != "model"}})
     print(json.dumps(summary), flush=True)

@@ -36,11 +36,13 @@ def load_weights(path: Path, device: str | torch.device = "cpu") -> tuple[NDF, d
         meta = f.metadata() or {}
     if "config" not in meta:
         raise ValueError(f"{path}: not an rndf NDF weights file (no config metadata)")
-    model = NDF(NDFConfig(**json.loads(meta["config"])))
+    info = json.loads(meta.get("info", "{}"))
+    # weights from before the point count was recorded were all trained on 256 points
+    model = NDF(NDFConfig(**json.loads(meta["config"])), info.get("training", {}).get("points", 256))
     model.load_state_dict(load_file(str(path)))
     model.to(device).eval()
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
-    return model, {"version": f"{path.stem}@{digest}", "info": json.loads(meta.get("info", "{}"))}
+    return model, {"version": f"{path.stem}@{digest}", "info": info}
 
 
 def load_category_models(weights: str | Path = "", device: str | torch.device = "cpu") -> dict[str, tuple[NDF, str]]:

@@ -9,6 +9,7 @@ import torch
 from rndf_descriptor.model import NDFConfig
 from rndf_descriptor.training import TrainConfig, train
 from rndf_descriptor.weights import load_weights
+from rndf_protocol.messages import DescriptorsRequest
 from rndf_sim.dataset import DatasetSpec, generate
 
 SMALL = NDFConfig(edge_channels=8, neighbours=8, hidden=16, encoder_blocks=1, latent=16, decoder_width=32, decoder_blocks=2)
@@ -80,3 +81,20 @@ def test_fine_tuning_starts_from_the_given_weights(data, tmp_path):
     wrong = dataclasses.replace(tuned_cfg, run_dir=tmp_path / "wrong", model=dataclasses.replace(SMALL, latent=8))
     with pytest.raises(ValueError, match="init"):
         train(wrong)
+
+
+def test_the_trained_point_count_travels_with_the_weights(data, tmp_path, monkeypatch):
+    import dataclasses
+
+    from rndf_descriptor import core as core_module
+    from rndf_descriptor.core import DescriptorCore
+
+    train(dataclasses.replace(_cfg(data, tmp_path, 2), points=96))
+    model, meta = load_weights(tmp_path / "ndf.safetensors")
+    assert model.input_points == 96 and meta["info"]["training"]["points"] == 96
+    sizes = []
+    real = core_module.normalize_density
+    monkeypatch.setattr(core_module, "normalize_density", lambda p, n, **kw: sizes.append(n) or real(p, n, **kw))
+    cloud = np.random.default_rng(0).normal(0, 0.05, (500, 3))
+    DescriptorCore(tmp_path / "ndf.safetensors", device="cpu").descriptors(DescriptorsRequest("bowl", cloud, cloud[:5]))
+    assert sizes == [96], "the service normalises clouds to the model's own training size"
