@@ -123,9 +123,8 @@ def _soak(args: argparse.Namespace) -> int:
 
 
 def _results(args: argparse.Namespace) -> int:
-    from rndf_client.results import plot_success, write_results
+    from rndf_client.results import write_results
 
-    plot_success(Path(args.dir))
     print(write_results(Path(args.dir), Path(args.out)))
     return 0
 

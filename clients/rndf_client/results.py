@@ -78,6 +78,8 @@ def success_cells(results_dir: Path) -> dict[tuple[str, str], dict[str, dict]]:
     cells: dict[tuple[str, str], dict[str, dict]] = {}
     for path in sorted(results_dir.glob("success_*.json")):
         f = json.loads(path.read_text())["figures"]
+        if f.get("keypoint_noise", 0.0):  # the noise curve has its own table and plot
+            continue
         column = f.get("method", "rndf") + ("" if f.get("ablation", "none") == "none" else f" {f['ablation']}")
         if f.get("cameras", 4) != 4:
             column += f" {f['cameras']} cam"
@@ -140,8 +142,65 @@ def plot_success(results_dir: Path) -> Path | None:
     return out
 
 
+def keypoint_noise_curves(results_dir: Path) -> dict[str, dict[float, dict]]:
+    """task -> keypoint noise (fraction of A's size) -> figures, upright R-NDF; noise 0 is the main cell."""
+    curves: dict[str, dict[float, dict]] = {}
+    for path in sorted(results_dir.glob("success_*.json")):
+        f = json.loads(path.read_text())["figures"]
+        plain = f["setting"] == "upright" and f.get("method", "rndf") == "rndf" and f.get("ablation", "none") == "none"
+        if plain and f.get("cameras", 4) == 4 and f.get("objects", "procedural") == "procedural":
+            curves.setdefault(f["task"], {})[float(f.get("keypoint_noise", 0.0))] = f
+    return {task: curve for task, curve in curves.items() if len(curve) > 1}
+
+
+def keypoint_noise_table(results_dir: Path) -> str:
+    curves = keypoint_noise_curves(results_dir)
+    if not curves:
+        return ""
+    levels = sorted({n for curve in curves.values() for n in curve})
+    lines = ["| task | " + " | ".join(f"noise {100 * n:.0f} %" for n in levels) + " |", "|---" * (len(levels) + 1) + "|"]
+    for task, curve in sorted(curves.items()):
+        lines.append(
+            f"| {task} | "
+            + " | ".join(f"{100 * curve[n]['success_rate']:.0f} ({curve[n]['trials']})" if n in curve else "" for n in levels)
+            + " |"
+        )
+    return (
+        "\n## Success against keypoint noise (the paper's Figure 5b)\n\nUpright R-NDF, the labelled point x_AB moved a "
+        "fraction of A's size (its cloud's largest extent) in a random direction before teaching; success in % (trials).\n\n"
+        + "\n".join(lines)
+        + "\n"
+        + ("\n![keypoint noise](results/keypoint_noise.png)\n" if (results_dir / "keypoint_noise.png").exists() else "")
+    )
+
+
+def plot_keypoint_noise(results_dir: Path) -> Path | None:
+    """docs/results/keypoint_noise.png: success against keypoint noise, one line per task."""
+    curves = keypoint_noise_curves(results_dir)
+    if not curves:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.5))
+    for task, curve in sorted(curves.items()):
+        levels = sorted(curve)
+        ax.plot([100 * n for n in levels], [100 * curve[n]["success_rate"] for n in levels], "o-", label=task)
+    ax.set(xlabel="keypoint noise (% of A's size)", ylabel="success %", ylim=(0, 100), title="Success against keypoint noise (upright)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    out = results_dir / "keypoint_noise.png"
+    tmp = out.with_name("keypoint_noise.tmp.png")
+    fig.savefig(tmp, dpi=100)
+    os.replace(tmp, out)
+    plt.close(fig)
+    return out
+
+
 def render(results_dir: Path) -> str:
-    parts = [HEADER, success_table(results_dir)]
+    parts = [HEADER, success_table(results_dir), keypoint_noise_table(results_dir)]
     for path in sorted(results_dir.glob("*.json")):
         rec = json.loads(path.read_text())
         parts.append(f"\n## {rec['title']}\n\n`{rec['command']}` — {rec['date']}\n")
@@ -154,6 +213,9 @@ def render(results_dir: Path) -> str:
 
 
 def write_results(results_dir: Path, out: Path) -> Path:
+    """The plots, then RESULTS.md, from the records in results_dir."""
+    plot_success(results_dir)
+    plot_keypoint_noise(results_dir)
     tmp = out.with_name(out.name + f".tmp{os.getpid()}")
     tmp.write_text(render(results_dir))
     os.replace(tmp, out)

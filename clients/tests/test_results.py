@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from rndf_client.results import plot_success, render, save_record
+from rndf_client.results import plot_success, render, save_record, write_results
 
 
 def _cell(tmp_path, name, **figures):
@@ -31,3 +31,15 @@ def test_success_table_sets_ours_beside_the_paper(tmp_path):
     assert png is not None and png.stat().st_size > 5000
     assert "![success](results/success.png)" in render(tmp_path)
     assert json.loads((tmp_path / "success_a.json").read_text())["command"].startswith("rndf ")
+
+
+def test_keypoint_noise_has_its_own_curve_not_a_success_column(tmp_path):
+    _cell(tmp_path, "success_a", success_rate=0.9)
+    _cell(tmp_path, "success_a_noise10", success_rate=0.7, keypoint_noise=0.1)
+    _cell(tmp_path, "success_a_noise20", success_rate=0.5, keypoint_noise=0.2)
+    write_results(tmp_path, tmp_path / "RESULTS.md")
+    text = (tmp_path / "RESULTS.md").read_text()
+    assert not any("noise" in line for line in text.splitlines() if line.startswith("| task | setting"))
+    assert "| bowl_on_mug | 90 (10) | 70 (10) | 50 (10) |" in text
+    assert (tmp_path / "keypoint_noise.png").stat().st_size > 5000
+    assert "![keypoint noise](results/keypoint_noise.png)" in text

@@ -80,6 +80,21 @@ def _in_process_solver(args: argparse.Namespace):
 
     task_dir = Path(args.task_dir).expanduser()
     descriptor = DescriptorCore()
+    if args.keypoint_noise > 0:
+        import tempfile
+
+        from rndf_sim.evaluate import with_keypoint_noise
+        from rndf_solver.core import SHIPPED_TASKS
+        from rndf_solver.relational import teach
+        from rndf_solver.taskfile import TaskRegistry, save_task
+
+        task_dir = Path(tempfile.mkdtemp(prefix="rndf-keypoint-noise-"))
+        name, categories, demos = load_demos(SHIPPED_DEMOS / args.task)
+        task = teach(name, categories, with_keypoint_noise(demos, args.keypoint_noise, args.seed), descriptor, TeachConfig(energy=False))
+        # the pair energy is fitted on the demos' poses alone, not on x_AB: the shipped one serves
+        shipped = TaskRegistry([SHIPPED_TASKS]).get(name)
+        task.energy, task.energy_hidden, task.energy_figures = shipped.energy, shipped.energy_hidden, shipped.energy_figures
+        save_task(task, task_dir)
     if args.ablation in ("single_demo", "no_alignment"):  # taught afresh from the shipped demos
         import tempfile
 
@@ -118,8 +133,12 @@ def _objects(args: argparse.Namespace) -> dict | None:
 def _run_eval(args: argparse.Namespace) -> dict:
     from rndf_sim.evaluate import run_trials
 
-    if not args.in_process and (args.method != "rndf" or args.ablation):
-        raise SystemExit("rndf eval: --method and --ablation need --in-process (the running stack serves R-NDF as taught)")
+    if not args.in_process and (args.method != "rndf" or args.ablation or args.keypoint_noise):
+        raise SystemExit(
+            "rndf eval: --method, --ablation and --keypoint-noise need --in-process (the running stack serves R-NDF as taught)"
+        )
+    if args.keypoint_noise < 0 or (args.keypoint_noise and (args.method != "rndf" or args.ablation)):
+        raise SystemExit("rndf eval: --keypoint-noise is a fraction >= 0 of A's size, for R-NDF without another ablation")
     if args.in_process:  # development: solver + descriptor cores in this process, no stack
         result = run_trials(args.task, args.setting, args.trials, args.seed, _in_process_solver(args), args.cameras, _objects(args))
     else:
@@ -141,7 +160,11 @@ def _run_eval(args: argparse.Namespace) -> dict:
         finally:
             session.close()
     result.update(
-        method=args.method, ablation=args.ablation or "none", cameras=args.cameras, objects=" ".join(args.objects) or "procedural"
+        method=args.method,
+        ablation=args.ablation or "none",
+        cameras=args.cameras,
+        objects=" ".join(args.objects) or "procedural",
+        keypoint_noise=args.keypoint_noise,
     )
     return result
 
@@ -157,40 +180,56 @@ def _save_eval(args: argparse.Namespace, result: dict) -> None:
 
         save_record(
             args.save,
-            f"Success: {args.task} ({args.setting}, {args.method}{', ' + args.ablation if args.ablation else ''}, {args.cameras} cameras)",
+            f"Success: {args.task} ({args.setting}, {args.method}{', ' + args.ablation if args.ablation else ''}, {args.cameras} cameras"
+            + (f", keypoint noise {args.keypoint_noise:g} of A's size)" if args.keypoint_noise else ")"),
             summary,
             "Unseen (test-split) instances; judged by contact after 2 s, upright within 15 deg (bowl, bottle), no deep contact, flip test for resting relations. placement error: B's relation point to A's before physics.",
         )
 
 
+KEYPOINT_NOISE = (0.05, 0.1, 0.2)  # the noise curve's points besides 0 (the first cell)
+
 # `rndf eval --all`: every cell of the report, most telling first; each cell's record is kept, so a
-# rerun resumes where an interrupted one stopped (--force recomputes)
+# rerun resumes where an interrupted one stopped (--force recomputes).
+# (setting, method, ablation, cameras, keypoint noise as a fraction of A's size)
 ALL_CELLS = (
-    [("upright", "rndf", "", 4)]
-    + [("upright", "rndf", "no_ebm", 4), ("upright", "patch_match", "", 4), ("arbitrary", "rndf", "", 4)]
-    + [("upright", "pose_regression", "", 4), ("arbitrary", "patch_match", "", 4), ("arbitrary", "pose_regression", "", 4)]
-    + [("upright", "rndf", "", 1), ("upright", "rndf", "single_demo", 4), ("upright", "rndf", "no_alignment", 4)]
+    [("upright", "rndf", "", 4, 0.0)]
+    + [("upright", "rndf", "no_ebm", 4, 0.0), ("upright", "patch_match", "", 4, 0.0), ("arbitrary", "rndf", "", 4, 0.0)]
+    + [("upright", "pose_regression", "", 4, 0.0), ("arbitrary", "patch_match", "", 4, 0.0), ("arbitrary", "pose_regression", "", 4, 0.0)]
+    + [("upright", "rndf", "", 1, 0.0), ("upright", "rndf", "single_demo", 4, 0.0), ("upright", "rndf", "no_alignment", 4, 0.0)]
+    + [("upright", "rndf", "", 4, noise) for noise in KEYPOINT_NOISE]
 )
 
 
 def _eval_all(args: argparse.Namespace) -> int:
     import copy
 
-    from rndf_client.results import plot_success, write_results
+    from rndf_client.results import write_results
     from rndf_sim.task_table import RELATIONS
 
     out = Path(args.results_dir)
-    for setting, method, ablation, cameras in ALL_CELLS:
+    for setting, method, ablation, cameras, noise in ALL_CELLS:
         for task in RELATIONS:
-            name = f"success_{task}_{setting}_{method}" + (f"_{ablation}" if ablation else "") + ("" if cameras == 4 else f"_{cameras}cam")
+            name = (
+                f"success_{task}_{setting}_{method}"
+                + (f"_{ablation}" if ablation else "")
+                + ("" if cameras == 4 else f"_{cameras}cam")
+                + (f"_noise{round(100 * noise):02d}" if noise else "")
+            )
             path = out / f"{name}.json"
             if path.exists() and not args.force:
                 continue
             cell = copy.copy(args)
-            cell.task, cell.setting, cell.method, cell.ablation, cell.cameras = task, setting, method, ablation, cameras
+            cell.task, cell.setting, cell.method, cell.ablation, cell.cameras, cell.keypoint_noise = (
+                task,
+                setting,
+                method,
+                ablation,
+                cameras,
+                noise,
+            )
             cell.in_process, cell.save, cell.json, cell.objects = True, str(path), False, []
             _save_eval(cell, _run_eval(cell))
-    plot_success(out)
     print(write_results(out, Path(args.results_out)))
     return 0
 
@@ -287,6 +326,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--method", default="rndf", choices=["rndf", "patch_match", "pose_regression"], help="with --in-process: R-NDF or a baseline"
     )
     ev.add_argument("--ablation", default="", choices=["", "no_ebm", "single_demo", "no_alignment"], help="with --in-process")
+    ev.add_argument("--keypoint-noise", type=float, default=0.0, help="with --in-process: move x_AB this fraction of A's size")
     ev.add_argument("--objects", nargs="+", default=[], help="CATEGORY=DIR: your meshes of a category instead of procedural ones")
     ev.add_argument("--all", action="store_true", help="every cell of the report (resumable), then success.png and RESULTS.md")
     ev.add_argument("--force", action="store_true", help="with --all: recompute cells that already have a record")

@@ -18,7 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from rndf_protocol import RndfError
-from rndf_protocol.messages import SolveReply, SolveRequest
+from rndf_protocol.messages import Demo, SolveReply, SolveRequest
 from rndf_sim.objects import SPLITS, ObjectInstance, make_object
 from rndf_sim.relations import judge, relation
 from rndf_sim.task_table import Relation
@@ -37,6 +37,20 @@ def placement_error_mm(rel: Relation, A: ObjectInstance, T_A: np.ndarray, B: Obj
     targets = np.array([T_A[:3, :3] @ A.keypoints[k] + T_A[:3, 3] for k in names])
     point = T_B[:3, :3] @ B.keypoints[rel.keypoint_B] + T_B[:3, 3]
     return float(np.linalg.norm(targets - point, axis=1).min() * 1000)
+
+
+def with_keypoint_noise(demos: list[Demo], fraction: float, seed: int) -> list[Demo]:
+    """The demos with the labelled keypoint x_AB moved `fraction` of A's size (its cloud's largest
+    extent) in a random direction: the paper's Figure 5b, a user's imprecise click."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for d in demos:
+        if d.keypoint is not None:
+            direction = rng.normal(size=3)
+            offset = fraction * float(np.ptp(d.cloud_A, axis=0).max()) * direction / np.linalg.norm(direction)
+            d = Demo(d.cloud_A, d.cloud_B, d.T_B, d.keypoint + offset)
+        out.append(d)
+    return out
 
 
 def _fixed_upright(world: World, A: ObjectInstance, rng: np.random.Generator, xy: np.ndarray) -> np.ndarray:

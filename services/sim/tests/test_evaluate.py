@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from rndf_protocol import InvalidArgument
-from rndf_protocol.messages import Pose, SolveReply, SolveRequest
+from rndf_protocol.messages import Demo, Pose, SolveReply, SolveRequest
 from rndf_sim.demos import A_XY, B_XY
-from rndf_sim.evaluate import run_trials
+from rndf_sim.evaluate import run_trials, with_keypoint_noise
 from rndf_sim.objects import SPLITS, load_mesh_directory, make_object
 from rndf_sim.relations import RELATIONS, final_pose_B, judge, relation
 from rndf_sim.world import World
@@ -89,3 +89,15 @@ def test_place_approach_backs_off_along_the_peg_for_a_hung_ring():
     assert direction[0] > 0.9, direction
     resting = ring + [0.0, 0.0, 0.2]  # well above everything: lifting is clear
     np.testing.assert_allclose(clear_approach(np.concatenate([post, peg]), resting), [0, 0, 1])
+
+
+def test_keypoint_noise_moves_only_the_labelled_point_by_its_fraction_of_A():
+    rng = np.random.default_rng(0)
+    cloud_A = rng.uniform(0, [0.1, 0.2, 0.3], (400, 3))  # largest extent ~0.3 m
+    demos = [Demo(cloud_A, cloud_A, Pose.identity(), np.array([0.05, 0.1, 0.2])), Demo(cloud_A, cloud_A, Pose.identity())]
+    noisy = with_keypoint_noise(demos, 0.1, seed=3)
+    shift = np.linalg.norm(noisy[0].keypoint - demos[0].keypoint)
+    assert shift == pytest.approx(0.1 * np.ptp(cloud_A, axis=0).max())
+    assert noisy[1].keypoint is None and noisy[0].cloud_A is cloud_A
+    again = with_keypoint_noise(demos, 0.1, seed=3)
+    np.testing.assert_array_equal(again[0].keypoint, noisy[0].keypoint)
