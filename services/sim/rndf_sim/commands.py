@@ -130,6 +130,10 @@ def _objects(args: argparse.Namespace) -> dict | None:
     return out
 
 
+def _record_dir(args: argparse.Namespace) -> Path | None:
+    return Path(args.record_dir) if args.record_dir else None
+
+
 def _run_eval(args: argparse.Namespace) -> dict:
     from rndf_sim.evaluate import run_trials
 
@@ -140,7 +144,9 @@ def _run_eval(args: argparse.Namespace) -> dict:
     if args.keypoint_noise < 0 or (args.keypoint_noise and (args.method != "rndf" or args.ablation)):
         raise SystemExit("rndf eval: --keypoint-noise is a fraction >= 0 of A's size, for R-NDF without another ablation")
     if args.in_process:  # development: solver + descriptor cores in this process, no stack
-        result = run_trials(args.task, args.setting, args.trials, args.seed, _in_process_solver(args), args.cameras, _objects(args))
+        result = run_trials(
+            args.task, args.setting, args.trials, args.seed, _in_process_solver(args), args.cameras, _objects(args), _record_dir(args)
+        )
     else:
         from rndf_protocol import keys
         from rndf_protocol.messages import SolveReply
@@ -156,6 +162,7 @@ def _run_eval(args: argparse.Namespace) -> dict:
                 lambda req: call(session, keys.verb("solver", "solve"), req, SolveReply, 120.0),
                 args.cameras,
                 _objects(args),
+                _record_dir(args),
             )
         finally:
             session.close()
@@ -229,6 +236,8 @@ def _eval_all(args: argparse.Namespace) -> int:
                 noise,
             )
             cell.in_process, cell.save, cell.json, cell.objects = True, str(path), False, []
+            # the report's recordings: a few successes and failures of the main cells
+            cell.record_dir = str(out / "recordings") if (method, ablation, cameras, noise) == ("rndf", "", 4, 0.0) else ""
             _save_eval(cell, _run_eval(cell))
     print(write_results(out, Path(args.results_out)))
     return 0
@@ -328,6 +337,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     ev.add_argument("--ablation", default="", choices=["", "no_ebm", "single_demo", "no_alignment"], help="with --in-process")
     ev.add_argument("--keypoint-noise", type=float, default=0.0, help="with --in-process: move x_AB this fraction of A's size")
     ev.add_argument("--objects", nargs="+", default=[], help="CATEGORY=DIR: your meshes of a category instead of procedural ones")
+    ev.add_argument("--record-dir", default="", help="Rerun recordings of the first 2 successes and failures here")
     ev.add_argument("--all", action="store_true", help="every cell of the report (resumable), then success.png and RESULTS.md")
     ev.add_argument("--force", action="store_true", help="with --all: recompute cells that already have a record")
     ev.add_argument("--results-dir", default="docs/results")

@@ -13,12 +13,13 @@ and B's tilt, before physics: they tell a localisation miss from a near miss.
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from rndf_protocol import RndfError
-from rndf_protocol.messages import Demo, SolveReply, SolveRequest
+from rndf_protocol.messages import Demo, SolveReply, SolveRequest, transform_points
 from rndf_sim.objects import SPLITS, ObjectInstance, make_object
 from rndf_sim.relations import judge, relation
 from rndf_sim.task_table import Relation
@@ -53,6 +54,21 @@ def with_keypoint_noise(demos: list[Demo], fraction: float, seed: int) -> list[D
     return out
 
 
+def _record(path: Path, task: str, trial: int, clouds: dict[str, np.ndarray], reply: SolveReply, reason: str) -> None:
+    """One trial's clouds (thinned to keep the file small) and the solution, in the solve's frame."""
+    from rndf_sim.recording import EpisodeRecording
+
+    rng = np.random.default_rng(trial)
+    thin = {role: c[rng.choice(len(c), min(len(c), 2000), replace=False)] for role, c in clouds.items()}
+    rec = EpisodeRecording(path, task, trial)
+    for role, cloud in thin.items():
+        rec.cloud(role, cloud)
+    rec.cloud("B_solved", transform_points(reply.T_B.matrix, thin["B"]))
+    rec.pose("T_B", reply.T_B.matrix)
+    rec.note(f"{task} trial {trial}: {reason}; scores {reply.scores}")
+    rec.close()
+
+
 def _fixed_upright(world: World, A: ObjectInstance, rng: np.random.Generator, xy: np.ndarray) -> np.ndarray:
     """A standing upright on the table at xy, held fixed (as a real A on a table is)."""
     T_A = world.place_upright("A", A, rng, xy=xy)
@@ -69,14 +85,18 @@ def run_trials(
     solve: SolveFn,
     cameras: int = 4,
     objects: dict[str, list[ObjectInstance]] | None = None,
+    record_dir: Path | None = None,
+    record_each: int = 2,
 ) -> dict:
     """`objects`: a user's instances per category (e.g. real scans) used instead of procedural
-    test instances, in turn."""
+    test instances, in turn. `record_dir`: Rerun recordings of the first `record_each` successes
+    and failures (clouds, B where the solver put it, the verdict)."""
     if setting not in ("upright", "arbitrary"):
         raise ValueError(f"setting: must be upright or arbitrary, got {setting!r}")
     rel = relation(task)
     world = World()
     outcomes = []
+    recorded = {True: 0, False: 0}
     try:
         for k in tqdm(range(trials), desc=f"eval {task} {setting}"):
             rng = np.random.default_rng([seed, k])
@@ -111,6 +131,9 @@ def run_trials(
                 T_A = T_up
             world.add_object("B", B, T_B)
             ok, reason, checks = judge(world, task)
+            if record_dir is not None and recorded[ok] < record_each:
+                recorded[ok] += 1
+                _record(Path(record_dir) / f"{task}_{setting}_trial{k}_{'ok' if ok else 'failed'}.rrd", task, k, clouds, reply, reason)
             outcomes.append(
                 {
                     **outcome,

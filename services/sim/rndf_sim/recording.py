@@ -24,6 +24,9 @@ class EpisodeRecording:
         self.step = 0
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
+    def note(self, text: str) -> None:
+        self.rec.log("episode/log", rr.TextLog(text))
+
     def stage(self, name: str, ok: bool, seconds: float, error: str = "") -> None:
         self.step += 1
         self.rec.set_time("stage", sequence=self.step)

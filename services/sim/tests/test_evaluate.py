@@ -57,8 +57,11 @@ def _refuse(req: SolveRequest) -> SolveReply:
     raise InvalidArgument("clouds: degenerate")
 
 
-def test_trials_report_every_outcome_with_its_reason():
-    result = run_trials("bowl_on_mug", "upright", 2, 0, _identity)
+def test_trials_report_every_outcome_with_its_reason(tmp_path):
+    result = run_trials("bowl_on_mug", "upright", 2, 0, _identity, record_dir=tmp_path, record_each=1)
+    recordings = sorted(p.name for p in tmp_path.glob("*.rrd"))
+    assert recordings == ["bowl_on_mug_upright_trial0_failed.rrd"], "the first failure recorded, no more than record_each"
+    assert 1000 < (tmp_path / recordings[0]).stat().st_size < 500_000
     assert result["success_rate"] == 0.0 and len(result["outcomes"]) == 2
     assert all(o["reason"].startswith("failed:") and "contact" in o["reason"] for o in result["outcomes"])
     json.dumps(result)  # what `rndf eval --json` prints
