@@ -218,6 +218,8 @@ class SolveRequest:
 class Solution:
     T_B: Pose
     score: float
+    # the task frame it was found for: where x_AB went on this A (or the given place frame)
+    frame: Pose | None = None
 
 
 @dataclass

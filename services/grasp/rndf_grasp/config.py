@@ -14,6 +14,9 @@ class GraspConfig(ServiceConfig):
     finger_depth: float = 0.03  # how deep the fingers reach past the contacts, along the approach
     antipodal_deg: float = 15.0  # friction cone half-angle both contact normals must fall in
     samples: int = 400  # first contacts tried per request
+    # approaches tried per contact pair: turned about the closing line from the one nearest
+    # straight down (a mug hung by its handle needs a hand that came from the side)
+    approach_tilts_deg: tuple[float, ...] = (0.0, 45.0, -45.0, 90.0, -90.0)
     table_height: float = 0.625
     reach_m: float = 0.82  # TCP distance from the robot base the arm can reach
     base: tuple[float, ...] = (0.0, 0.0, 0.625)

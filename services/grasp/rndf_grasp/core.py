@@ -3,7 +3,9 @@
 A grasp pose is the Panda's tool-centre frame between the fingertips: z is the approach
 direction, y the closing direction, the origin midway between the contacts. Candidates are point
 pairs whose joining line lies inside both contacts' friction cones; each is given the approach
-closest to straight down that is perpendicular to the closing line, then rejected if the
+closest to straight down that is perpendicular to the closing line, and that approach turned
+about the closing line by a few tilts (so a grasp exists for a place that needs the hand to
+come from the side, e.g. hanging a mug by its handle); each is rejected if the
 fingers or the palm would hit the object's other points, the obstacles (A) or the table, or if
 the arm cannot reach it. Survivors are ranked by antipodality, nearness to the centroid (less
 torque when lifting) and how vertical the approach is.
@@ -37,7 +39,7 @@ class GraspCore:
     def __init__(self, cfg: GraspConfig = GraspConfig()) -> None:
         self.cfg = cfg
 
-    def _frame(self, p1: np.ndarray, p2: np.ndarray) -> np.ndarray | None:
+    def _frame(self, p1: np.ndarray, p2: np.ndarray, tilt_deg: float = 0.0) -> np.ndarray:
         close = p2 - p1
         close /= np.linalg.norm(close)
         down = np.array([0.0, 0.0, -1.0])
@@ -45,6 +47,8 @@ class GraspCore:
         if np.linalg.norm(approach) < 0.3:  # closing nearly vertical: approach from the side
             approach = np.cross(close, [0.0, 0.0, 1.0])
         approach /= np.linalg.norm(approach)
+        tilt = np.deg2rad(tilt_deg)  # about the closing line, which stays perpendicular to it
+        approach = np.cos(tilt) * approach + np.sin(tilt) * np.cross(close, approach)
         T = np.eye(4)
         T[:3, :3] = np.column_stack([np.cross(close, approach), close, approach])
         T[:3, 3] = (p1 + p2) / 2
@@ -100,21 +104,20 @@ class GraspCore:
         width = np.linalg.norm(d, axis=1)
         u = d / width[:, None]
         a1, a2 = np.abs((normals[i] * u).sum(1)), np.abs((normals[j] * u).sum(1))
-        ok = np.ones(len(i), bool)
         centre = pts.mean(0)
         base = np.asarray(self.cfg.base)
         grasps: list[tuple[float, Grasp]] = []
-        for k in np.flatnonzero(ok):
-            T = self._frame(pts[i[k]], pts[j[k]])
-            if np.linalg.norm(T[:3, 3] - base) > self.cfg.reach_m:
-                continue
-            w = float(width[k]) + 0.01
-            if self._collides(T, w, np.delete(pts, [i[k], j[k]], axis=0), obstacles):
-                continue
-            score = 0.5 * (a1[k] + a2[k]) - 5.0 * np.linalg.norm(T[:3, 3] - centre) + 0.3 * -T[2, 2]
-            grasps.append((float(score), Grasp(Pose(T), min(w, self.cfg.max_width + 0.005), float(score))))
+        for k in range(len(i)):
             if len(grasps) >= 20 * req.count:
                 break
+            others = np.delete(pts, [i[k], j[k]], axis=0)
+            w = float(width[k]) + 0.01
+            for tilt in self.cfg.approach_tilts_deg:
+                T = self._frame(pts[i[k]], pts[j[k]], tilt)
+                if np.linalg.norm(T[:3, 3] - base) > self.cfg.reach_m or self._collides(T, w, others, obstacles):
+                    continue
+                score = 0.5 * (a1[k] + a2[k]) - 5.0 * np.linalg.norm(T[:3, 3] - centre) + 0.3 * -T[2, 2]
+                grasps.append((float(score), Grasp(Pose(T), min(w, self.cfg.max_width + 0.005), float(score))))
         if not grasps:
             raise NotFound("no collision-free, reachable antipodal grasp found on this object")
         grasps.sort(key=lambda g: -g[0])

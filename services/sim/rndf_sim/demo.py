@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from rndf_protocol import Internal, NotFound, RndfError, Unavailable, keys
 from rndf_protocol.messages import (
@@ -37,6 +38,7 @@ from rndf_protocol.messages import (
     RobotStateRequest,
     SegmentReply,
     SegmentRequest,
+    Solution,
     SolveReply,
     SolveRequest,
     transform_points,
@@ -45,7 +47,7 @@ from rndf_protocol.transport import SessionConfig, call, live_services, open_ses
 from rndf_sim.objects import SPLITS
 from rndf_sim.recording import EpisodeRecording
 from rndf_sim.task_table import relation
-from rndf_sim.world import TABLE_HEIGHT, WORKSPACE_CENTRE
+from rndf_sim.world import ROBOT_BASE, TABLE_HEIGHT, WORKSPACE_CENTRE
 
 
 @dataclass
@@ -101,6 +103,7 @@ def scene(task: str, seed: int) -> ResetRequest:
 
 APPROACH_M = 0.10  # pre-grasp / pre-place offset, then a straight final approach
 LIFT_M = 0.15
+GRASPS_TRIED = 30
 
 
 def _offset(T: np.ndarray, world: np.ndarray) -> Pose:
@@ -130,6 +133,36 @@ def clear_approach(A: np.ndarray, B_placed: np.ndarray, clearance: float = 0.006
     return up
 
 
+def place_options(task: str, solution: Solution) -> list[np.ndarray]:
+    """The solution's T_B, then the same relation turned about the vertical through its task
+    frame's origin (x_AB on this A) by the task's symmetric turns."""
+    options = [solution.T_B.matrix]
+    if solution.frame is not None:
+        centre = solution.frame.matrix[:3, 3]
+        for deg in relation(task).place_turns_deg:
+            turn = np.eye(4)
+            turn[:3, :3] = Rotation.from_euler("z", deg, degrees=True).as_matrix()
+            turn[:3, 3] = centre - turn[:3, :3] @ centre
+            options.append(turn @ solution.T_B.matrix)
+    return options
+
+
+def _awkward(G_place: np.ndarray) -> bool:
+    """A hand that, at the place, points back toward the arm's base or up from below: the arm
+    cannot reach around to it (a top-down rim grasp of a mug hung facing the arm is one)."""
+    outward = G_place[:3, 3] - ROBOT_BASE
+    outward[2] = 0.0
+    outward /= max(np.linalg.norm(outward), 1e-9)
+    return bool(G_place[:3, 2] @ outward < -0.2 or G_place[2, 2] > 0.3)
+
+
+def by_place_approach(grasps: list, places: list[np.ndarray]) -> list[tuple[int, object]]:
+    """(index into places, grasp) pairs to try: the solution's own place with the grasp service's
+    order first, turned places after, and any awkward pair after all the others."""
+    pairs = [(k, g) for k in range(len(places)) for g in grasps]
+    return sorted(pairs, key=lambda pair: _awkward(places[pair[0]] @ pair[1].pose.matrix))
+
+
 def pick_request(start: np.ndarray, G: np.ndarray, obstacles: np.ndarray | None = None) -> PlanRequest:
     """Above the grasp along its approach, straight in, close, straight up by LIFT_M."""
     pre_grasp = _offset(G, -G[:3, 2] * APPROACH_M)
@@ -138,15 +171,15 @@ def pick_request(start: np.ndarray, G: np.ndarray, obstacles: np.ndarray | None 
 
 
 def plan_pick_and_place(
-    session, start: np.ndarray, grasps: list, T_B: np.ndarray, clouds: dict, timeout: float
-) -> tuple[PlanReply, PlanReply]:
+    session, start: np.ndarray, grasps: list, places: list[np.ndarray], clouds: dict, timeout: float
+) -> tuple[PlanReply, PlanReply, np.ndarray]:
     """Pick: above the grasp, straight down the approach, close, lift. Place: the carried object
     to its pre-place pose (backed off along `clear_approach`), straight in, open, straight back
-    out. The first grasp (by score) whose whole motion plans is used."""
-    B_placed = transform_points(T_B, clouds["B"])
-    approach = clear_approach(clouds["A"], B_placed)
+    out. The first (place, grasp) pair of `by_place_approach` whose whole motion plans is used."""
+    approaches = [clear_approach(clouds["A"], transform_points(T_B, clouds["B"])) for T_B in places]
     errors = []
-    for g in grasps:
+    for k, g in by_place_approach(grasps, places):
+        T_B, approach = places[k], approaches[k]
         G = g.pose.matrix
         place = T_B @ G
         stage = "pick"
@@ -176,10 +209,10 @@ def plan_pick_and_place(
                 PlanReply,
                 timeout,
             )
-            return pick, place_plan
+            return pick, place_plan, T_B
         except RndfError as exc:
             errors.append(f"{stage}: {exc.message}")
-    raise NotFound(f"no grasp of {len(grasps)} led to a plannable pick and place: {errors[:3]}")
+    raise NotFound(f"no grasp of {len(grasps)} at {len(places)} place poses led to a plannable pick and place: {errors[:3]}")
 
 
 def _execute(session, plan: PlanReply, timeout: float) -> ExecuteReply:
@@ -211,12 +244,14 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording:
             recording.pose("T_B", solved.T_B.matrix)
         grasps = ep.run(
             "grasp",
-            lambda: call(session, keys.verb("grasp", "propose"), GraspRequest(seg.clouds["B"], seg.clouds["A"]), GraspReply, timeout),
+            lambda: call(
+                session, keys.verb("grasp", "propose"), GraspRequest(seg.clouds["B"], seg.clouds["A"], GRASPS_TRIED), GraspReply, timeout
+            ),
         )
         state = call(session, keys.verb("sim", "robot_state"), RobotStateRequest(), RobotStateReply, timeout)
-        pick, place = ep.run(
-            "plan", lambda: plan_pick_and_place(session, state.positions, grasps.grasps, solved.T_B.matrix, seg.clouds, timeout)
-        )
+        places = place_options(task, solved.solutions[0])
+        pick, place, T_B = ep.run("plan", lambda: plan_pick_and_place(session, state.positions, grasps.grasps, places, seg.clouds, timeout))
+        ep.T_B = T_B.tolist()
         if recording is not None:
             for k, g in enumerate(grasps.grasps[:5]):
                 recording.pose(f"grasps/{k}", g.pose.matrix)

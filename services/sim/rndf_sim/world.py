@@ -27,6 +27,7 @@ FINGER_JOINTS = [9, 10]
 TCP_LINK = 11  # panda_grasptarget: between the fingertips, z approach, y closing
 HOME = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
 WORKSPACE_CENTRE = np.array([0.55, 0.0, TABLE_HEIGHT])
+ROBOT_BASE = np.array([0.0, 0.0, TABLE_HEIGHT])
 DENSITY_KG_M3 = 600.0
 CACHE_DIR = Path(os.environ.get("RNDF_CACHE", Path.home() / ".cache" / "rndf"))
 
@@ -112,7 +113,7 @@ class World:
         if with_robot:
             self.robot = pb.loadURDF(
                 "franka_panda/panda.urdf",
-                [0, 0, TABLE_HEIGHT],
+                list(ROBOT_BASE),
                 useFixedBase=True,
                 flags=pb.URDF_USE_SELF_COLLISION,
                 physicsClientId=self.client,

@@ -104,3 +104,37 @@ def test_keypoint_noise_moves_only_the_labelled_point_by_its_fraction_of_A():
     assert noisy[1].keypoint is None and noisy[0].cloud_A is cloud_A
     again = with_keypoint_noise(demos, 0.1, seed=3)
     np.testing.assert_array_equal(again[0].keypoint, noisy[0].keypoint)
+
+
+def test_place_options_turn_the_relation_about_the_vertical_through_its_frame():
+    from rndf_protocol.messages import Solution
+    from rndf_sim.demo import place_options
+
+    T_B, frame = np.eye(4), np.eye(4)
+    T_B[:3, 3] = [0.1, 0.0, 0.0]
+    frame[:3, 3] = [0.5, 0.2, 0.8]
+    hung = place_options("mug_on_rack", Solution(Pose(T_B), 0.0, Pose(frame)))
+    assert len(hung) == 2 and np.allclose(hung[0], T_B)
+    turn = hung[1] @ np.linalg.inv(T_B)  # applied after the solution, in the world
+    point = np.array([0.5, 0.2, 0.9])  # on the vertical through the frame: stays put under the turn
+    np.testing.assert_allclose(turn[:3, :3] @ point + turn[:3, 3], point)
+    np.testing.assert_allclose(hung[1][:3, :3], np.diag([-1.0, -1.0, 1.0]), atol=1e-12)
+    assert len(place_options("bowl_on_mug", Solution(Pose(T_B), 0.0, Pose(frame)))) == 4
+    assert len(place_options("mug_on_rack", Solution(Pose(T_B), 0.0))) == 1, "no frame, no turn"
+
+
+def test_awkward_hand_poses_are_tried_last():
+    from rndf_protocol.messages import Grasp
+    from rndf_sim.demo import by_place_approach
+
+    def grasp(approach):  # a tool pose at the workspace with its z axis along `approach`
+        z = np.asarray(approach, float) / np.linalg.norm(approach)
+        x = np.cross([0.0, 1.0, 0.0], z) if abs(z[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        T = np.eye(4)
+        T[:3, :3] = np.column_stack([x / np.linalg.norm(x), np.cross(z, x / np.linalg.norm(x)), z])
+        T[:3, 3] = [0.55, 0.0, 0.8]
+        return Grasp(Pose(T), 0.04, 1.0)
+
+    toward_base, down, outward = grasp([-1, 0, 0]), grasp([0, 0, -1]), grasp([1, 0, 0])
+    order = by_place_approach([toward_base, down, outward], [np.eye(4)])
+    assert [g for _, g in order] == [down, outward, toward_base]

@@ -190,7 +190,7 @@ def solve(
         raise InvalidArgument(f"place_frame: task {task.name!r} relates B to a fixed frame; say where that frame goes")
     else:
         frames = [place_frame]
-    pooled, pooled_scores, close = [], [], []
+    pooled, pooled_scores, close, pooled_frames = [], [], [], []
     start = time.perf_counter()
     for k, frame in enumerate(frames):
         stage_B = backend.localize(
@@ -203,9 +203,10 @@ def solve(
         n = cfg.refine_candidates if refine else len(stage_B.poses)
         pooled.append(np.linalg.inv(stage_B.poses[:n]))
         pooled_scores.append(stage_B.losses[:n])
+        pooled_frames += [frame] * min(n, len(stage_B.poses))
         close.append(stage_B.losses[:n] <= stage_B.losses[0] * (1 + cfg.refine_within))
     timings["stage_B_s"] = time.perf_counter() - start
-    candidates, ranking = np.concatenate(pooled), np.concatenate(pooled_scores)
+    candidates, ranking, frame_of = np.concatenate(pooled), np.concatenate(pooled_scores), np.stack(pooled_frames)
     if refine:
         start = time.perf_counter()
         energy = task.energy if len(task.energy) else None
@@ -224,7 +225,12 @@ def solve(
         far = ~np.concatenate(close)[refined.order] if len(refined.order) == len(refined.poses) else np.zeros(len(refined.poses), bool)
         order = np.lexsort((refined.energies, far))
         candidates, ranking = refined.poses[order], refined.energies[order]
+        # which frame each refined pose came from is known only through `order`
+        frame_of = frame_of[refined.order[order]] if len(refined.order) == len(refined.poses) else None
         scores["energy"] = float(ranking[0])
-    ranked = [Solution(Pose(T), float(score)) for T, score in zip(candidates[: cfg.solutions], ranking[: cfg.solutions], strict=True)]
+    ranked = [
+        Solution(Pose(T), float(score), None if frame_of is None else Pose(frame_of[k]))
+        for k, (T, score) in enumerate(zip(candidates[: cfg.solutions], ranking[: cfg.solutions], strict=True))
+    ]
     model_version = pair_version(stage_A.model_version, stage_B.model_version) if has_A else stage_B.model_version
     return SolveReply(ranked[0].T_B, ranked, scores, timings, task.version, model_version)

@@ -182,3 +182,31 @@ def test_energy_ranks_only_among_candidates_close_to_the_best_descriptor_loss():
     assert [s.score for s in reply.solutions] == [-1.1, -1.0, -2.0]
     loose = solve(task, clouds, _ScriptedBackend(), SolveConfig(refine_candidates=3, frame_hypotheses=1, refine_within=1.0))
     assert loose.solutions[0].score == -2.0
+
+
+def test_each_solution_names_the_task_frame_it_was_found_for():
+    from rndf_protocol.messages import LocalizeReply, RefineReply
+    from rndf_solver.relational import SolveConfig, solve
+    from rndf_solver.taskfile import CompiledTask
+
+    shifted = np.eye(4)
+    shifted[:3, 3] = [0.1, 0.0, 0.0]
+
+    class TwoFrames:
+        def localize(self, req):
+            if req.category == "container":  # stage A: two distinct task frames
+                return LocalizeReply(np.stack([np.eye(4), shifted]), np.array([1.0, 1.01]), "v")
+            return LocalizeReply(np.eye(4)[None], np.array([2.0]), "v")
+
+        def refine(self, req):  # the second frame's candidate has the lower energy
+            energies = np.array([-1.0, -3.0])
+            order = np.argsort(energies)
+            return RefineReply(req.poses[order], energies[order], "v", {}, order)
+
+    task = CompiledTask(
+        "t", {"A": "container", "B": "bottle"}, np.zeros((8, 3)), np.zeros((8, 4)), np.zeros((8, 4)), "v", energy=np.ones(3)
+    )
+    clouds = {"A": np.zeros((50, 3)), "B": np.zeros((50, 3))}
+    reply = solve(task, clouds, TwoFrames(), SolveConfig(refine_candidates=1, frame_hypotheses=2, solutions=2))
+    np.testing.assert_allclose(reply.solutions[0].frame.matrix, shifted)
+    np.testing.assert_allclose(reply.solutions[1].frame.matrix, np.eye(4))
