@@ -8,7 +8,9 @@ Fast by design, not by hardware:
   * many starts are screened forward-only with a few query points (rotations spread over SO(3),
     translations that put the query points' centre on the cloud), and only the best few are
     refined with Adam on all query points, all in one batch;
-  * refinement stops early once no start improves.
+  * refinement stops early once no start improves, and a few damped Gauss-Newton steps on the
+    six pose parameters then finish what Adam roughly found (`polish_steps`): Adam needs tens
+    of steps to settle the last millimetres, Gauss-Newton a handful.
 The reference settings (10 random starts x 500 points x 650 Adam steps at lr 1e-2) are the same
 function with screening off: `LocalizeConfig.reference()`.
 """
@@ -35,6 +37,7 @@ class LocalizeConfig:
     steps: int = 50
     lr: float = 3e-2
     patience: int = 10  # early stop after this many steps without a 1e-4 relative improvement
+    polish_steps: int = 0  # damped Gauss-Newton steps after Adam (0: none)
     upright_starts: float = 0.5  # fraction of starts turned about z only: objects mostly stand upright
     seed: int = 0
 
@@ -42,15 +45,17 @@ class LocalizeConfig:
         for name in ("screen_points", "refine_starts", "refine_points", "steps", "patience"):
             if getattr(self, name) < 1:
                 raise ValueError(f"LocalizeConfig.{name}: must be at least 1, got {getattr(self, name)}")
-        if self.screen_starts < 0 or self.lr <= 0:
-            raise ValueError("LocalizeConfig.screen_starts must be >= 0 and lr > 0")
+        if self.screen_starts < 0 or self.lr <= 0 or self.polish_steps < 0:
+            raise ValueError("LocalizeConfig.screen_starts and polish_steps must be >= 0, lr > 0")
         if not 0.0 <= self.upright_starts <= 1.0:
             raise ValueError(f"LocalizeConfig.upright_starts: a fraction in [0, 1], got {self.upright_starts}")
 
     @classmethod
     def reference(cls) -> LocalizeConfig:
         """The reference R-NDF settings: 10 random starts, 500 points, 650 Adam steps, lr 1e-2."""
-        return cls(screen_starts=0, refine_starts=10, refine_points=500, steps=650, lr=1e-2, patience=650, upright_starts=0.0)
+        return cls(
+            screen_starts=0, refine_starts=10, refine_points=500, steps=650, lr=1e-2, patience=650, upright_starts=0.0, polish_steps=0
+        )
 
 
 @dataclass
@@ -79,6 +84,60 @@ def _descriptor_loss(model: NDF, latent: Latent, points: Tensor, target: Tensor)
     expanded = Latent(latent.z.expand(S, -1, -1), latent.centre.expand(S, -1))
     desc = model.descriptors(expanded, points)
     return (desc - target[None]).abs().sum(-1).mean(-1)
+
+
+FD_STEP_M = 5e-4  # finite-difference step of the descriptor field's Jacobian (the field is smooth)
+
+
+def _field_and_jacobian(model: NDF, latent: Latent, points: Tensor) -> tuple[Tensor, Tensor]:
+    """points (S, T, 3) -> descriptors (S, T, D) and their Jacobian in the point (S, T, D, 3), by
+    forward differences: one batched forward pass, no graph."""
+    S = points.shape[0]
+    shifted = torch.cat([points] + [points + FD_STEP_M * torch.eye(3, device=points.device)[k] for k in range(3)])
+    expanded = Latent(latent.z.expand(4 * S, -1, -1), latent.centre.expand(4 * S, -1))
+    desc = model.descriptors(expanded, shifted).view(4, S, *points.shape[1:2], -1)
+    return desc[0], torch.stack([(desc[k + 1] - desc[0]) / FD_STEP_M for k in range(3)], -1)
+
+
+@torch.no_grad()
+def _polish(model: NDF, latent: Latent, X: Tensor, Z: Tensor, R: Tensor, t: Tensor, steps: int) -> tuple[Tensor, Tensor, Tensor]:
+    """Levenberg-Marquardt on the descriptor residuals' squares, over a turn w about the query
+    points' centre and a shift d: p' = exp(w) (p - c) + c + d. A start keeps its best pose by
+    the L1 loss that ranks starts. X (T, 3), Z (T, D), R (S, 3, 3), t (S, 3) -> R, t, L1 loss (S,)."""
+    S = R.shape[0]
+    damping = torch.full((S,), 1e-2, device=R.device)
+    best_R, best_t, best_loss = R.clone(), t.clone(), torch.full((S,), float("inf"), device=R.device)
+    for step_index in range(steps + 1):
+        p = torch.einsum("sij,tj->sti", R, X) + t[:, None]
+        f, G = _field_and_jacobian(model, latent, p)
+        r = f - Z[None]
+        loss = r.abs().sum(-1).mean(-1)
+        better = loss < best_loss
+        damping = torch.where(better, damping / 3, damping * 4)
+        best_R[better], best_t[better], best_loss[better] = R[better], t[better], loss[better]
+        if step_index == steps:
+            break
+        # from the best pose so far (a worse step is retaken with more damping)
+        R, t = best_R.clone(), best_t.clone()
+        p = torch.einsum("sij,tj->sti", R, X) + t[:, None]
+        if not bool(better.all()):
+            f, G = _field_and_jacobian(model, latent, p)
+            r = f - Z[None]
+        c = p.mean(1, keepdim=True)
+        q = p - c
+        A = torch.zeros(*q.shape[:2], 3, 6, device=R.device)  # dp / (w, d)
+        A[..., 0, 1], A[..., 0, 2], A[..., 1, 2] = q[..., 2], -q[..., 1], q[..., 0]
+        A[..., 1, 0], A[..., 2, 0], A[..., 2, 1] = -q[..., 2], q[..., 1], -q[..., 0]
+        A[..., :, 3:] = torch.eye(3, device=R.device)
+        J = G @ A  # (S, T, D, 6)
+        H = torch.einsum("stdk,stdl->skl", J, J)
+        g = torch.einsum("stdk,std->sk", J, r)
+        H = H + damping[:, None, None] * torch.diag_embed(torch.diagonal(H, dim1=1, dim2=2) + 1e-9)
+        step = -torch.linalg.solve(H, g)
+        turn = _skew_exp(step[:, :3])
+        R = turn @ R
+        t = torch.einsum("sij,sj->si", turn, t - c[:, 0]) + c[:, 0] + step[:, 3:]
+    return best_R, best_t, best_loss
 
 
 def _initial_poses(
@@ -162,6 +221,10 @@ def localize(
         loss.sum().backward()
         opt.step()
     timings["refine_s"] = time.perf_counter() - start
+    if cfg.polish_steps:
+        start = time.perf_counter()
+        best_R, best_t, best_loss = _polish(model, latent, X[idx], Z[idx], best_R.detach(), best_t.detach(), cfg.polish_steps)
+        timings["polish_s"] = time.perf_counter() - start
     order = best_loss.argsort().cpu().numpy()
     poses = np.tile(np.eye(4), (len(order), 1, 1))
     poses[:, :3, :3] = best_R.detach().cpu().numpy()[order]

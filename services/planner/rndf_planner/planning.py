@@ -7,6 +7,7 @@ A straight joint-space segment is tried first; OMPL is asked only when it collid
 
 from __future__ import annotations
 
+import functools
 import itertools
 
 import numpy as np
@@ -54,18 +55,16 @@ class Scene:
         return all(self.valid(a + (b - a) * s) for s in np.linspace(0, 1, n))
 
 
-_SEEDED = []
+PLANNER_SEED = 1
 
 
-def _seed_once(ou) -> None:
+@functools.cache
+def _seed_once() -> None:
     """OMPL's sampling is seeded once per process (it refuses later reseeding), so the same
     sequence of plans gives the same paths: a planning test cannot pass or fail by chance."""
-    if not _SEEDED:
-        ou.RNG.setSeed(PLANNER_SEED)
-        _SEEDED.append(True)
+    from ompl import util as ou
 
-
-PLANNER_SEED = 1
+    ou.RNG.setSeed(PLANNER_SEED)
 
 
 def plan_path(scene: Scene, start: np.ndarray, goal: np.ndarray, timeout_s: float = 2.0) -> list[np.ndarray] | None:
@@ -81,7 +80,7 @@ def plan_path(scene: Scene, start: np.ndarray, goal: np.ndarray, timeout_s: floa
     from ompl import util as ou
 
     ou.setLogLevel(ou.LogLevel.LOG_WARN)
-    _seed_once(ou)
+    _seed_once()
     space = ob.RealVectorStateSpace(7)
     bounds = ob.RealVectorBounds(7)
     for i, (lo, hi) in enumerate(zip(scene.robot.lower, scene.robot.upper, strict=True)):
