@@ -34,10 +34,10 @@ class LocalizeConfig:
     screen_points: int = 16
     refine_starts: int = 4  # best candidates refined by gradient descent
     refine_points: int = 64
-    steps: int = 50
+    steps: int = 5  # Adam steps: a rough descent, Gauss-Newton finishes it
     lr: float = 3e-2
     patience: int = 10  # early stop after this many steps without a 1e-4 relative improvement
-    polish_steps: int = 0  # damped Gauss-Newton steps after Adam (0: none)
+    polish_steps: int = 5  # damped Gauss-Newton steps after Adam (0: none)
     upright_starts: float = 0.5  # fraction of starts turned about z only: objects mostly stand upright
     seed: int = 0
 

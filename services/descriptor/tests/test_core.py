@@ -81,7 +81,8 @@ def test_localize_recovers_a_known_rigid_motion(core):
     best = reply.poses[0]
     found_points = query @ best[:3, :3].T + best[:3, 3]
     true_points = query @ T[:3, :3].T + T[:3, 3]
-    assert np.median(np.linalg.norm(found_points - true_points, axis=1)) < 0.01
+    # Gauss-Newton's last steps settle it exactly (Adam alone, 50 steps, stopped 2-30 mm short)
+    assert np.median(np.linalg.norm(found_points - true_points, axis=1)) < 0.002
     assert reply.losses[0] <= reply.losses[-1] and len(reply.poses) == LocalizeConfig().refine_starts
 
 
