@@ -199,8 +199,19 @@ def plot_keypoint_noise(results_dir: Path) -> Path | None:
     return out
 
 
+def recordings_list(results_dir: Path) -> str:
+    files = sorted((results_dir / "recordings").glob("*.rrd"))
+    if not files:
+        return ""
+    items = "\n".join(f"- [{f.stem}](results/recordings/{f.name})" for f in files)
+    return (
+        "\n## Recordings of successes and failures\n\nThe first success and the first failure of each main R-NDF cell "
+        "(`rndf eval --all`; clouds, B as solved, the verdict); open one with `rerun FILE.rrd`.\n\n" + items + "\n"
+    )
+
+
 def render(results_dir: Path) -> str:
-    parts = [HEADER, success_table(results_dir), keypoint_noise_table(results_dir)]
+    parts = [HEADER, success_table(results_dir), keypoint_noise_table(results_dir), recordings_list(results_dir)]
     for path in sorted(results_dir.glob("*.json")):
         rec = json.loads(path.read_text())
         parts.append(f"\n## {rec['title']}\n\n`{rec['command']}` — {rec['date']}\n")

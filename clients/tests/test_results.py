@@ -43,3 +43,11 @@ def test_keypoint_noise_has_its_own_curve_not_a_success_column(tmp_path):
     assert "| bowl_on_mug | 90 (10) | 70 (10) | 50 (10) |" in text
     assert (tmp_path / "keypoint_noise.png").stat().st_size > 5000
     assert "![keypoint noise](results/keypoint_noise.png)" in text
+
+
+def test_recordings_are_listed_with_how_to_open_them(tmp_path):
+    (tmp_path / "recordings").mkdir()
+    (tmp_path / "recordings" / "bowl_on_mug_upright_trial3_failed.rrd").write_bytes(b"rrd")
+    text = render(tmp_path)
+    assert "[bowl_on_mug_upright_trial3_failed](results/recordings/bowl_on_mug_upright_trial3_failed.rrd)" in text
+    assert "rerun FILE.rrd" in text

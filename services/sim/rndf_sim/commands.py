@@ -337,7 +337,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     ev.add_argument("--ablation", default="", choices=["", "no_ebm", "single_demo", "no_alignment"], help="with --in-process")
     ev.add_argument("--keypoint-noise", type=float, default=0.0, help="with --in-process: move x_AB this fraction of A's size")
     ev.add_argument("--objects", nargs="+", default=[], help="CATEGORY=DIR: your meshes of a category instead of procedural ones")
-    ev.add_argument("--record-dir", default="", help="Rerun recordings of the first 2 successes and failures here")
+    ev.add_argument("--record-dir", default="", help="Rerun recordings of the first success and the first failure here")
     ev.add_argument("--all", action="store_true", help="every cell of the report (resumable), then success.png and RESULTS.md")
     ev.add_argument("--force", action="store_true", help="with --all: recompute cells that already have a record")
     ev.add_argument("--results-dir", default="docs/results")

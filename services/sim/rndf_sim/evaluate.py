@@ -86,7 +86,7 @@ def run_trials(
     cameras: int = 4,
     objects: dict[str, list[ObjectInstance]] | None = None,
     record_dir: Path | None = None,
-    record_each: int = 2,
+    record_each: int = 1,
 ) -> dict:
     """`objects`: a user's instances per category (e.g. real scans) used instead of procedural
     test instances, in turn. `record_dir`: Rerun recordings of the first `record_each` successes
