@@ -6,7 +6,10 @@ Every cloud is density-normalised exactly as in training before it is encoded.
 
 from __future__ import annotations
 
+import hashlib
+import threading
 import time
+from collections import OrderedDict
 from dataclasses import replace
 from pathlib import Path
 
@@ -35,6 +38,10 @@ from rndf_protocol.messages import (
     transform_points,
 )
 
+# latents kept by cloud content: a solve sends A and B in several calls (stage A, stage B per
+# task frame, refinement), and encoding is about 15 ms of a 0.3 s solve each time
+LATENT_CACHE = 16
+
 
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
@@ -58,6 +65,8 @@ class DescriptorCore:
         self.energy = energy
         self.batcher = Batcher()
         self.min_points = min_points
+        self._latents: OrderedDict[tuple, Latent] = OrderedDict()
+        self._latents_lock = threading.Lock()
         self.models: dict[str, tuple[NDF, str]] = load_category_models(weights, self.device)
 
     @property
@@ -90,11 +99,26 @@ class DescriptorCore:
         return torch.from_numpy(normalize_density(self.check(points), model.input_points))[None].to(self.device)
 
     def latent(self, category: str, points: np.ndarray, queries: np.ndarray | None = None) -> tuple[NDF, Latent, torch.Tensor | None, str]:
-        """Encode (and describe `queries`), batched with concurrent callers."""
+        """Encode (and describe `queries`), batched with concurrent callers; a cloud encoded
+        recently is not encoded again."""
         model, version = self.model(category)
-        cloud = self.prepare(points, model)
+        points = np.ascontiguousarray(self.check(points))
+        key = (version, points.shape, points.dtype.str, hashlib.blake2b(points.tobytes(), digest_size=16).digest())
         q = None if queries is None else torch.as_tensor(np.asarray(queries, np.float32), device=self.device)[None]
-        latent, desc = self.batcher.submit(model, cloud, q)
+        with self._latents_lock:
+            latent = self._latents.get(key)
+            if latent is not None:
+                self._latents.move_to_end(key)
+        if latent is not None:
+            if q is None:
+                return model, latent, None, version
+            with torch.no_grad():
+                return model, latent, model.descriptors(latent, q), version
+        latent, desc = self.batcher.submit(model, self.prepare(points, model), q)
+        with self._latents_lock:
+            self._latents[key] = latent
+            while len(self._latents) > LATENT_CACHE:
+                self._latents.popitem(last=False)
         return model, latent, desc, version
 
     def encode(self, req: EncodeRequest) -> EncodeReply:
@@ -156,13 +180,11 @@ class DescriptorCore:
             raise InvalidArgument("steps and collision_weight: must be >= 0")
         model_B, version_B = self.model(req.category)
         points_B = self.check(req.points)
-        with torch.no_grad():
-            latent_B = model_B.encode(self.prepare(points_B, model_B))
+        _, latent_B, _, _ = self.latent(req.category, points_B)
         terms, versions = [], []
         for i, term in enumerate(req.terms):
             model_A, version_A = self.model(term.category)
-            with torch.no_grad():
-                latent = model_A.encode(self.prepare(self.check(term.points, f"terms[{i}].points"), model_A))
+            _, latent, _, _ = self.latent(term.category, self.check(term.points, f"terms[{i}].points"))
             energy = None
             if term.parameters is not None and len(term.parameters):
                 try:

@@ -30,7 +30,7 @@ from rndf_descriptor.model import NDF, Latent
 
 @dataclass(frozen=True)
 class LocalizeConfig:
-    screen_starts: int = 1024  # candidates scored forward-only (0: no screening)
+    screen_starts: int = 512  # candidates scored forward-only (0: no screening)
     screen_points: int = 16
     refine_starts: int = 4  # best candidates refined by gradient descent
     refine_points: int = 64

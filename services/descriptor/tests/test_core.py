@@ -123,3 +123,18 @@ def test_concurrent_requests_are_batched_and_answered_correctly(core):
         np.testing.assert_allclose(a, b, atol=1e-5)
     assert core.batcher.batches_run - before < 8, "concurrent requests must share forward passes"
     assert core.batcher.largest_batch > 1
+
+
+def test_a_cloud_seen_again_is_not_encoded_again(monkeypatch):
+    core = DescriptorCore(device="cpu")
+    model, _ = core.model("mug")
+    encodes = []
+    real = model.encode
+    monkeypatch.setattr(model, "encode", lambda pts: encodes.append(1) or real(pts))
+    cloud = _cloud("mug", 1022)
+    first = core.descriptors(DescriptorsRequest("mug", cloud, cloud[:7])).descriptors
+    again = core.descriptors(DescriptorsRequest("mug", cloud.copy(), cloud[:7])).descriptors
+    np.testing.assert_allclose(again, first, rtol=1e-6, atol=1e-6)
+    assert len(encodes) == 1, "the same points (another array) reuse the latent"
+    core.descriptors(DescriptorsRequest("mug", cloud + 0.001, cloud[:7]))
+    assert len(encodes) == 2, "moved points are a new cloud"
