@@ -113,7 +113,10 @@ def test_concurrent_requests_are_batched_and_answered_correctly(core):
 
     clouds = [_cloud(c, 1030 + i) for i, c in enumerate(["mug", "mug", "bowl", "mug", "rack", "mug", "bottle", "mug"])]
     cats = ["mug", "mug", "bowl", "mug", "rack", "mug", "bottle", "mug"]
-    alone = [core.descriptors(DescriptorsRequest(c, p, p[: 5 + i])).descriptors for i, (c, p) in enumerate(zip(cats, clouds, strict=True))]
+    single = DescriptorCore(device="cpu")  # its own latent cache: the clouds are new to `core` below
+    alone = [
+        single.descriptors(DescriptorsRequest(c, p, p[: 5 + i])).descriptors for i, (c, p) in enumerate(zip(cats, clouds, strict=True))
+    ]
     before = core.batcher.batches_run
     with ThreadPoolExecutor(8) as pool:
         together = list(
