@@ -238,6 +238,8 @@ def _eval_all(args: argparse.Namespace) -> int:
             cell.in_process, cell.save, cell.json, cell.objects = True, str(path), False, []
             # the report's recordings: a few successes and failures of the main cells
             cell.record_dir = str(out / "recordings") if (method, ablation, cameras, noise) == ("rndf", "", 4, 0.0) else ""
+            for stale in (out / "recordings").glob(f"{task}_{setting}_trial*.rrd") if cell.record_dir else []:
+                stale.unlink()  # this cell's recordings are made afresh
             _save_eval(cell, _run_eval(cell))
     print(write_results(out, Path(args.results_out)))
     return 0
