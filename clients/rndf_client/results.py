@@ -110,15 +110,31 @@ def success_table(results_dir: Path) -> str:
     )
 
 
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save_png(fig, out: Path) -> Path:
+    """Laid out, written to a temporary file, then renamed (never a half-written plot), closed."""
+    fig.tight_layout()
+    tmp = out.with_name(out.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    os.replace(tmp, out)
+    _pyplot().close(fig)
+    return out
+
+
 def plot_success(results_dir: Path) -> Path | None:
     """docs/results/success.png: our columns and the paper's R-NDF per task and setting."""
     cells = success_cells(results_dir)
     if not cells:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     import numpy as np
 
     keys = sorted(cells)
@@ -133,13 +149,7 @@ def plot_success(results_dir: Path) -> Path | None:
     ax.set_xticks(np.arange(len(keys)) + 0.4 - width / 2, [f"{t}\n{s}" for t, s in keys], fontsize=8)
     ax.set(ylabel="success %", ylim=(0, 100), title="Relation success on unseen instances")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    fig.tight_layout()
-    out = results_dir / "success.png"
-    tmp = out.with_name("success.tmp.png")
-    fig.savefig(tmp, dpi=100)
-    os.replace(tmp, out)
-    plt.close(fig)
-    return out
+    return _save_png(fig, results_dir / "success.png")
 
 
 def keypoint_noise_curves(results_dir: Path) -> dict[str, dict[float, dict]]:
@@ -179,10 +189,7 @@ def plot_keypoint_noise(results_dir: Path) -> Path | None:
     curves = keypoint_noise_curves(results_dir)
     if not curves:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     fig, ax = plt.subplots(figsize=(5.5, 3.5))
     for task, curve in sorted(curves.items()):
@@ -190,13 +197,7 @@ def plot_keypoint_noise(results_dir: Path) -> Path | None:
         ax.plot([100 * n for n in levels], [100 * curve[n]["success_rate"] for n in levels], "o-", label=task)
     ax.set(xlabel="keypoint noise (% of A's size)", ylabel="success %", ylim=(0, 100), title="Success against keypoint noise (upright)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    out = results_dir / "keypoint_noise.png"
-    tmp = out.with_name("keypoint_noise.tmp.png")
-    fig.savefig(tmp, dpi=100)
-    os.replace(tmp, out)
-    plt.close(fig)
-    return out
+    return _save_png(fig, results_dir / "keypoint_noise.png")
 
 
 def recordings_list(results_dir: Path) -> str:

@@ -178,13 +178,11 @@ class DescriptorCore:
             raise InvalidArgument("poses: at least one candidate pose is needed")
         if req.steps < 0 or req.collision_weight < 0:
             raise InvalidArgument("steps and collision_weight: must be >= 0")
-        model_B, version_B = self.model(req.category)
         points_B = self.check(req.points)
-        _, latent_B, _, _ = self.latent(req.category, points_B)
+        model_B, latent_B, _, version_B = self.latent(req.category, points_B)
         terms, versions = [], []
         for i, term in enumerate(req.terms):
-            model_A, version_A = self.model(term.category)
-            _, latent, _, _ = self.latent(term.category, self.check(term.points, f"terms[{i}].points"))
+            model_A, latent, _, version_A = self.latent(term.category, self.check(term.points, f"terms[{i}].points"))
             energy = None
             if term.parameters is not None and len(term.parameters):
                 try:

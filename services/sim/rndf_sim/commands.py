@@ -74,13 +74,12 @@ def _in_process_solver(args: argparse.Namespace):
 
         _, categories, demos = load_demos(SHIPPED_DEMOS / args.task)
         return PoseRegression(demos, categories, DescriptorCore()).solve
-    from rndf_protocol.messages import TeachRequest
     from rndf_solver.core import SolverCore
     from rndf_solver.relational import SolveConfig, TeachConfig
 
     task_dir = Path(args.task_dir).expanduser()
     descriptor = DescriptorCore()
-    if args.keypoint_noise > 0:
+    if args.keypoint_noise > 0 or args.ablation in ("single_demo", "no_alignment"):  # taught afresh from the shipped demos
         import tempfile
 
         from rndf_sim.evaluate import with_keypoint_noise
@@ -88,21 +87,20 @@ def _in_process_solver(args: argparse.Namespace):
         from rndf_solver.relational import teach
         from rndf_solver.taskfile import TaskRegistry, save_task
 
-        task_dir = Path(tempfile.mkdtemp(prefix="rndf-keypoint-noise-"))
+        task_dir = Path(tempfile.mkdtemp(prefix=f"rndf-{args.ablation or 'keypoint-noise'}-"))
         name, categories, demos = load_demos(SHIPPED_DEMOS / args.task)
-        task = teach(name, categories, with_keypoint_noise(demos, args.keypoint_noise, args.seed), descriptor, TeachConfig(energy=False))
-        # the pair energy is fitted on the demos' poses alone, not on x_AB: the shipped one serves
-        shipped = TaskRegistry([SHIPPED_TASKS]).get(name)
-        task.energy, task.energy_hidden, task.energy_figures = shipped.energy, shipped.energy_hidden, shipped.energy_figures
+        if args.ablation == "single_demo":
+            demos = [d for d in demos if d.keypoint is not None][:1]
+        if args.keypoint_noise > 0:
+            demos = with_keypoint_noise(demos, args.keypoint_noise, args.seed)
+        # the pair energy is fitted on the demos' poses alone, not on x_AB: with only the keypoint
+        # moved, the shipped one serves
+        cfg = TeachConfig(align=args.ablation != "no_alignment", energy=args.keypoint_noise == 0)
+        task = teach(name, categories, demos, descriptor, cfg)
+        if args.keypoint_noise > 0:
+            shipped = TaskRegistry([SHIPPED_TASKS]).get(name)
+            task.energy, task.energy_hidden, task.energy_figures = shipped.energy, shipped.energy_hidden, shipped.energy_figures
         save_task(task, task_dir)
-    if args.ablation in ("single_demo", "no_alignment"):  # taught afresh from the shipped demos
-        import tempfile
-
-        task_dir = Path(tempfile.mkdtemp(prefix=f"rndf-{args.ablation}-"))
-        name, categories, demos = load_demos(SHIPPED_DEMOS / args.task)
-        labelled = [d for d in demos if d.keypoint is not None][:1]
-        cfg = TeachConfig(align=args.ablation != "no_alignment")
-        SolverCore(descriptor, task_dir).teach(TeachRequest(name, categories, labelled if args.ablation == "single_demo" else demos), cfg)
     return SolverCore(descriptor, task_dir, solve_cfg=SolveConfig(refine=args.ablation != "no_ebm")).solve
 
 

@@ -220,13 +220,14 @@ def solve(
             )
         )
         timings["refine_s"] = time.perf_counter() - start
-        # by energy, but those far above their stage B's best loss after all the close ones (a
-        # descriptor service older than `order` ranks by energy alone)
-        far = ~np.concatenate(close)[refined.order] if len(refined.order) == len(refined.poses) else np.zeros(len(refined.poses), bool)
+        # by energy, but those far above their stage B's best loss after all the close ones;
+        # which request pose each refined one is (so its frame) is known only through `order`
+        # (a descriptor service older than it ranks by energy alone, frames unknown)
+        known = len(refined.order) == len(refined.poses)
+        far = ~np.concatenate(close)[refined.order] if known else np.zeros(len(refined.poses), bool)
         order = np.lexsort((refined.energies, far))
         candidates, ranking = refined.poses[order], refined.energies[order]
-        # which frame each refined pose came from is known only through `order`
-        frame_of = frame_of[refined.order[order]] if len(refined.order) == len(refined.poses) else None
+        frame_of = frame_of[refined.order[order]] if known else None
         scores["energy"] = float(ranking[0])
     ranked = [
         Solution(Pose(T), float(score), None if frame_of is None else Pose(frame_of[k]))
