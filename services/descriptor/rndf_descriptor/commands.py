@@ -23,6 +23,7 @@ def _train(args: argparse.Namespace) -> int:
         max_minutes=args.minutes,
         batch=args.batch,
         points=args.points,
+        keypoint_queries=args.keypoint_queries,
         threads=args.threads,
         seed=args.seed,
     )
@@ -64,7 +65,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 NOTES = {
-    "ndf": "sdf_l1: mm, queries within 5 mm of the surface; iou: occupancy of the box queries; equivariance_rel_err: relative change of descriptors under a random SE(3) motion of cloud and points; keypoint_transfer_mm: median error of nearest-descriptor transfer of `keypoint` between two test instances in random poses (rack: nearest peg tip). real.*: the scanned meshes in ../shared/real-meshes, rendered like training clouds; real transfer is procedural rim/cap point -> the real mesh's top centre.",
+    "ndf": "sdf_l1: mm, queries within 5 mm of the surface; sdf_l1_keypoints: the same within 3 cm of a labelled keypoint (thin parts: pegs, handles); iou: occupancy of the box queries; equivariance_rel_err: relative change of descriptors under a random SE(3) motion of cloud and points; keypoint_transfer_mm: median error of nearest-descriptor transfer of `keypoint` between two test instances in random poses (rack: nearest peg tip). real.*: the scanned meshes in ../shared/real-meshes, rendered like training clouds; real transfer is procedural rim/cap point -> the real mesh's top centre.",
     "localize": "Query points (500) around the keypoint of one upright test instance; the other test instance in a uniformly random pose; success: the found pose carries the keypoint within 20 mm of its truth. Timings on this 2-core CPU, single process.",
 }
 
@@ -82,6 +83,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     train.add_argument("--minutes", type=float, default=120.0)
     train.add_argument("--batch", type=int, default=16)
     train.add_argument("--points", type=int, default=256, help="cloud size after density normalisation (thin parts need more)")
+    train.add_argument(
+        "--keypoint-queries", type=float, default=0.0, help="fraction of near-surface queries taken at labelled keypoints (thin parts)"
+    )
     train.add_argument("--threads", type=int, default=2)
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--export-only", action="store_true", help="no training: figures, plot and weights from the last checkpoint")

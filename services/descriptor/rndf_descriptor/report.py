@@ -1,7 +1,8 @@
 """`rndf report ndf`: the shipped weights' quality figures, recomputed in a few minutes.
 
 Per category, on test instances (never trained on):
-  sdf_l1 (mm, queries within 5 mm of the surface) and iou (occupancy of the box queries);
+  sdf_l1 (mm, queries within 5 mm of the surface), sdf_l1_keypoints (the same within 3 cm of a
+  labelled keypoint: thin parts such as pegs and handles) and iou (occupancy of the box queries);
   equivariance_rel_err: |f(R X + t | R P + t) - f(X | P)| / |f(X | P)| for random (R, t);
   keypoint_transfer_mm: a semantic point's descriptor on one instance, searched by nearest
   descriptor over points around another instance in another pose; median error to its truth.
@@ -130,12 +131,13 @@ def _real_figures(model: NDF, category: str, real_dir: Path, seed: int = 0) -> d
 def report(data_dir: Path, real_dir: Path | None = None, samples: int = 64, weights: Path | None = None) -> dict:
     out: dict[str, dict] = {}
     for category, (model, version) in sorted(_models(weights).items()):
-        test = CloudSet(data_dir, "test", (category,))
+        test = CloudSet(data_dir, "test", (category,), model.input_points)
         sdf = evaluate_sdf(model, test, samples=samples)
         errors = _keypoint_errors(model, data_dir, category, pairs=max(8, samples // 4))
         entry = {
             "model": version,
             "sdf_l1": round(sdf["sdf_l1_mm"], 3),
+            "sdf_l1_keypoints": round(sdf["sdf_l1_keypoints_mm"], 3),
             "iou": round(sdf["iou"], 4),
             "equivariance_rel_err": equivariance_error(model, test.points[0]),
             "keypoint_transfer_mm": round(float(np.median(errors)), 2),

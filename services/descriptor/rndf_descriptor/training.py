@@ -24,6 +24,9 @@ from rndf_descriptor.model import NDF, NDFConfig
 from rndf_descriptor.weights import save_weights
 
 SDF_CLAMP_M = 0.05
+# near-surface queries this close to one of the instance's labelled keypoints count as "at a
+# keypoint" for `TrainConfig.keypoint_queries` (a rack's peg mid and tip cover most of the peg)
+KEYPOINT_RADIUS_M = 0.03
 
 
 @dataclass(frozen=True)
@@ -37,6 +40,9 @@ class TrainConfig:
     queries: int = 512
     points: int = DEFAULT_POINTS  # cloud size after density normalisation; shipped with the weights
     lr: float = 5e-4
+    # fraction of the near-surface queries drawn from those at a labelled keypoint: thin parts
+    # (a rack's pegs, ~5 % of its area) get few uniform-by-area samples and were not learnt at all
+    keypoint_queries: float = 0.0
     max_steps: int = 20000
     max_minutes: float = 120.0
     checkpoint_every: int = 200
@@ -52,13 +58,15 @@ class TrainConfig:
         for name in ("batch", "queries", "points", "max_steps", "checkpoint_every", "eval_every", "log_every", "threads"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"TrainConfig.{name}: must be positive, got {getattr(self, name)}")
+        if not 0.0 <= self.keypoint_queries <= 1.0:
+            raise ValueError(f"TrainConfig.keypoint_queries: a fraction in [0, 1], got {self.keypoint_queries}")
 
 
 class CloudSet:
     """All shards of some categories in memory, clouds density-normalised once (cached on disk)."""
 
     def __init__(self, data_dir: Path, split: str, categories: tuple[str, ...], n_points: int = DEFAULT_POINTS) -> None:
-        parts: dict[str, list[np.ndarray]] = {"points": [], "queries": [], "sdf": [], "category": []}
+        parts: dict[str, list[np.ndarray]] = {"points": [], "queries": [], "sdf": [], "category": [], "at_keypoint": []}
         for ci, category in enumerate(categories):
             folder = data_dir / split / category
             shards = sorted(folder.glob("shard_*.npz"))
@@ -72,6 +80,7 @@ class CloudSet:
                     parts["queries"].append(d["queries"])
                     parts["sdf"].append(d["sdf"])
                     parts["category"].append(np.full(len(d["sdf"]), ci))
+                    parts["at_keypoint"].append(_at_keypoint(d["queries"], d["keypoints"]))
                     if clouds is None:
                         raw_clouds.append(d["points"])
             if clouds is None:
@@ -87,15 +96,21 @@ class CloudSet:
         self.queries = np.concatenate(parts["queries"])
         self.sdf = np.concatenate(parts["sdf"])
         self.category = np.concatenate(parts["category"])
+        self.at_keypoint = np.concatenate(parts["at_keypoint"])  # (n, queries) bool
         self.categories = categories
 
     def __len__(self) -> int:
         return len(self.sdf)
 
-    def batch(self, rng: np.random.Generator, size: int, n_queries: int, jitter: float = 0.0005):
+    def batch(self, rng: np.random.Generator, size: int, n_queries: int, jitter: float = 0.0005, keypoint_queries: float = 0.0):
         idx = rng.integers(len(self), size=size)
         half = self.queries.shape[1] // 2
         near = rng.integers(0, half, (size, n_queries // 2))
+        at_keypoint = round(keypoint_queries * near.shape[1])
+        if at_keypoint:
+            # random order with the keypoint queries first (an instance with too few fills up with others)
+            order = np.argsort(rng.random((size, half)) - self.at_keypoint[idx, :half], axis=1)
+            near[:, :at_keypoint] = order[:, :at_keypoint]
         far = rng.integers(half, self.queries.shape[1], (size, n_queries - n_queries // 2))
         q_idx = np.concatenate([near, far], 1)
         rows = idx[:, None]
@@ -107,6 +122,12 @@ class CloudSet:
         )
 
 
+def _at_keypoint(queries: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
+    """(n, Q, 3) queries, (n, K, 3) keypoints (NaN where an instance lacks one) -> (n, Q) bool."""
+    dist = np.linalg.norm(queries[:, :, None] - keypoints[:, None], axis=-1)
+    return np.nan_to_num(dist, nan=np.inf).min(-1) < KEYPOINT_RADIUS_M
+
+
 def sdf_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """L1 on the clamped SDF, in millimetres-scale units so the numbers read easily."""
     return (pred.clamp(-SDF_CLAMP_M, SDF_CLAMP_M) - target.clamp(-SDF_CLAMP_M, SDF_CLAMP_M)).abs().mean() * 1000
@@ -114,10 +135,11 @@ def sdf_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 @torch.no_grad()
 def evaluate_sdf(model: NDF, data: CloudSet, samples: int = 128, near_m: float = 0.005, seed: int = 1) -> dict[str, float]:
-    """Near-surface SDF L1 (mm) and occupancy IoU on the uniform queries, over `samples` clouds."""
+    """Near-surface SDF L1 (mm), the same at labelled keypoints (thin parts show there), and
+    occupancy IoU on the uniform queries, over `samples` clouds."""
     rng = np.random.default_rng(seed)
     idx = rng.choice(len(data), min(samples, len(data)), replace=False)
-    errs, inter, union = [], 0, 0
+    errs, at_keypoints, inter, union = [], [], 0, 0
     half = data.queries.shape[1] // 2
     for chunk in np.array_split(idx, max(1, len(idx) // 16)):
         pts = torch.from_numpy(data.points[chunk])
@@ -126,10 +148,15 @@ def evaluate_sdf(model: NDF, data: CloudSet, samples: int = 128, near_m: float =
         pred = model(pts, q).numpy()
         near = np.abs(gt) < near_m
         errs.append(np.abs(pred - gt)[near])
+        at_keypoints.append(np.abs(pred - gt)[near & data.at_keypoint[chunk]])
         occ_gt, occ_pred = gt[:, half:] < 0, pred[:, half:] < 0
         inter += int((occ_gt & occ_pred).sum())
         union += int((occ_gt | occ_pred).sum())
-    return {"sdf_l1_mm": float(np.concatenate(errs).mean() * 1000), "iou": inter / max(union, 1)}
+    return {
+        "sdf_l1_mm": float(np.concatenate(errs).mean() * 1000),
+        "sdf_l1_keypoints_mm": float(np.concatenate(at_keypoints).mean() * 1000),
+        "iou": inter / max(union, 1),
+    }
 
 
 def _plot(history: list[dict], path: Path) -> None:
@@ -193,7 +220,7 @@ def train(cfg: TrainConfig) -> dict:
     bar = tqdm(total=cfg.max_steps, initial=step, desc="train ndf", mininterval=20)
     running = []
     while step < cfg.max_steps and (time.time() - start) / 60 < cfg.max_minutes:
-        points, queries, target = train_set.batch(rng, cfg.batch, cfg.queries)
+        points, queries, target = train_set.batch(rng, cfg.batch, cfg.queries, keypoint_queries=cfg.keypoint_queries)
         loss = sdf_loss(model(points, queries), target)
         opt.zero_grad()
         loss.backward()

@@ -98,3 +98,25 @@ def test_the_trained_point_count_travels_with_the_weights(data, tmp_path, monkey
     cloud = np.random.default_rng(0).normal(0, 0.05, (500, 3))
     DescriptorCore(tmp_path / "ndf.safetensors", device="cpu").descriptors(DescriptorsRequest("bowl", cloud, cloud[:5]))
     assert sizes == [96], "the service normalises clouds to the model's own training size"
+
+
+def test_keypoint_queries_draw_near_surface_queries_at_labelled_keypoints(data):
+    from rndf_descriptor.training import CloudSet
+
+    clouds = CloudSet(data, "train", ("bowl",), 64)
+    assert clouds.at_keypoint.shape == clouds.sdf.shape and clouds.at_keypoint.any()
+    half = clouds.queries.shape[1] // 2
+
+    def share_at_keypoints(fraction: float) -> float:
+        rng = np.random.default_rng(0)
+        _, queries, _ = clouds.batch(rng, 64, 64, keypoint_queries=fraction)
+        rng = np.random.default_rng(0)
+        idx = rng.integers(len(clouds), size=64)  # the same rows the batch drew
+        near = queries[:, :32].numpy()
+        hits = [np.isin(near[r], clouds.queries[i, :half][clouds.at_keypoint[i, :half]]).all(-1) for r, i in enumerate(idx)]
+        return float(np.mean(hits))
+
+    uniform, weighted = share_at_keypoints(0.0), share_at_keypoints(0.5)
+    assert weighted >= 0.5 and weighted > uniform + 0.2, (uniform, weighted)
+    with pytest.raises(ValueError, match="keypoint_queries"):
+        TrainConfig(("bowl",), keypoint_queries=1.5)

@@ -3,7 +3,9 @@
 Teach: query points around the labelled point x_AB (on the demo that has it), their target
 descriptors in A's field and in B's field (B in its final pose), with the query set aligned
 across demos by alternating variance minimisation: localise the set on every demo's A against
-the current mean, recompute the mean, repeat.
+the current mean, recompute the mean, repeat. A is described on a tighter cloud (the frame
+points) than B: a cloud as wide as B is described mostly by A's overall shape far from x_AB,
+and found a rack's frame under its post's top instead of at a peg (docs/DESIGN.md).
 
 The task's pair energy (EBM, eq. 8) is fitted by the descriptor service from the same demos.
 
@@ -46,6 +48,9 @@ class TeachConfig:
     # the demos): the points must cover enough of B to pin down its orientation in stage B (at
     # 2.5 cm, a bottle's base alone, bottles were placed lying down: docs/DESIGN.md)
     query_spread: float = 1.0
+    # std of A's frame points, in the same units: tight around x_AB, where A's part that B
+    # relates to is (measured: rack median frame error 76 -> 33 mm at 0.3, bowl and bottle equal)
+    frame_spread: float = 0.3
     rounds: int = 2
     align: bool = True  # off (the no_alignment ablation): every demo keeps the labelled demo's query points
     energy: bool = True  # fit the pair energy (EBM) too
@@ -53,8 +58,10 @@ class TeachConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.query_points < 8 or self.rounds < 1 or self.query_spread <= 0 or self.energy_steps < 0:
-            raise ValueError("TeachConfig: query_points >= 8, rounds >= 1, query_spread > 0 and energy_steps >= 0 are required")
+        if self.query_points < 8 or self.rounds < 1 or self.query_spread <= 0 or self.frame_spread <= 0 or self.energy_steps < 0:
+            raise ValueError(
+                "TeachConfig: query_points >= 8, rounds >= 1, query_spread > 0, frame_spread > 0 and energy_steps >= 0 are required"
+            )
 
 
 @dataclass(frozen=True)
@@ -97,17 +104,17 @@ def _final_B(demo: Demo) -> np.ndarray:
     return transform_points(demo.T_B.matrix, demo.cloud_B)
 
 
-def _query_cloud(demos: list[Demo], cfg: TeachConfig) -> np.ndarray:
-    """The task frame's query points: a Gaussian around x_AB as spread as B is."""
+def _query_cloud(demos: list[Demo], cfg: TeachConfig, spread: float) -> np.ndarray:
+    """Query points in the task frame: a Gaussian around x_AB, `spread` times B's radius."""
     radius = np.mean([np.linalg.norm(d.cloud_B - d.cloud_B.mean(0), axis=1).max() for d in demos])
-    return np.random.default_rng(cfg.seed).normal(0.0, cfg.query_spread * radius, (cfg.query_points, 3))
+    return np.random.default_rng(cfg.seed).normal(0.0, spread * radius, (cfg.query_points, 3))
 
 
 def teach_frame(name: str, category: str, demos: list[Demo], backend: DescriptorBackend, cfg: TeachConfig = TeachConfig()) -> CompiledTask:
     """A relation of B to a fixed frame instead of to an object A (e.g. upright on the table):
     every demo's keypoint is that frame's origin (axes: the demo's world axes), B is described
     there in its final pose; solving needs where the frame goes (`place_frame`)."""
-    X = _query_cloud(demos, cfg)
+    X = _query_cloud(demos, cfg, cfg.query_spread)
     described = []
     for i, d in enumerate(demos):
         if d.keypoint is None:
@@ -116,7 +123,7 @@ def teach_frame(name: str, category: str, demos: list[Demo], backend: Descriptor
         described.append((reply.descriptors, reply.model_version))
     target_B = np.mean([desc for desc, _ in described], axis=0)
     empty = np.zeros((0, target_B.shape[1]), np.float32)
-    return CompiledTask(name, {"B": category}, X, empty, target_B, described[0][1], time.time(), len(demos))
+    return CompiledTask(name, {"B": category}, X, np.zeros((0, 3)), empty, target_B, described[0][1], time.time(), len(demos))
 
 
 def teach(
@@ -134,7 +141,8 @@ def teach(
     ref = labelled[0]
     demos = [demos[ref], *demos[:ref], *demos[ref + 1 :]]  # the labelled demo defines the frame
     centre = demos[0].keypoint
-    X = _query_cloud(demos, cfg)  # task frame: centred on x_AB
+    X = _query_cloud(demos, cfg, cfg.query_spread)  # task frame: centred on x_AB
+    X_A = _query_cloud(demos, cfg, cfg.frame_spread)
     poses = [np.eye(4) for _ in demos]
     for T in poses:
         T[:3, 3] = centre
@@ -145,19 +153,21 @@ def teach(
         return reply.descriptors, reply.model_version
 
     def mean_A() -> np.ndarray:
-        return np.mean([describe(cat_A, d.cloud_A, transform_points(T, X))[0] for d, T in zip(demos, poses, strict=True)], axis=0)
+        return np.mean([describe(cat_A, d.cloud_A, transform_points(T, X_A))[0] for d, T in zip(demos, poses, strict=True)], axis=0)
 
-    target_A, version_A = describe(cat_A, demos[0].cloud_A, transform_points(poses[0], X))
+    target_A, version_A = describe(cat_A, demos[0].cloud_A, transform_points(poses[0], X_A))
     if not cfg.align:
         target_A = mean_A()
     for _ in range(cfg.rounds if cfg.align else 0):
         for i in range(1, len(demos)):
-            reply = backend.localize(LocalizeRequest(cat_A, demos[i].cloud_A, X, target_A, seed=cfg.seed + i))
+            reply = backend.localize(LocalizeRequest(cat_A, demos[i].cloud_A, X_A, target_A, seed=cfg.seed + i))
             poses[i] = reply.poses[0]
         target_A = mean_A()
     described_B = [describe(cat_B, _final_B(d), transform_points(T, X)) for d, T in zip(demos, poses, strict=True)]
     target_B = np.mean([desc for desc, _ in described_B], axis=0)
-    task = CompiledTask(name, dict(categories), X, target_A, target_B, pair_version(version_A, described_B[0][1]), time.time(), len(demos))
+    task = CompiledTask(
+        name, dict(categories), X, X_A, target_A, target_B, pair_version(version_A, described_B[0][1]), time.time(), len(demos)
+    )
     if cfg.energy:
         fitted = backend.train_energy(EnergyTrainRequest(cat_A, cat_B, demos, cfg.energy_steps, cfg.seed))
         task.energy, task.energy_hidden, task.energy_figures = fitted.parameters, fitted.hidden, fitted.figures
@@ -180,7 +190,7 @@ def solve(
     refine = has_A and cfg.refine and (len(task.energy) > 0 or cfg.collision_weight > 0)
     if has_A:
         start = time.perf_counter()
-        stage_A = backend.localize(LocalizeRequest(task.categories["A"], clouds["A"], task.query_points, task.target_A, seed=cfg.seed))
+        stage_A = backend.localize(LocalizeRequest(task.categories["A"], clouds["A"], task.frame_points, task.target_A, seed=cfg.seed))
         timings["stage_A_s"] = time.perf_counter() - start
         scores["stage_A_loss"] = float(stage_A.losses[0])
         # with an energy to judge them, several distinct task frames go on to stage B (a mug's

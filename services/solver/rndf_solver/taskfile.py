@@ -1,4 +1,5 @@
-"""Compiled tasks: query points in the task frame and the target descriptors of A and B.
+"""Compiled tasks: query points in the task frame and the target descriptors of A and B (A's
+at the tight frame points that stage A localises, B's at the wider query points).
 
 One `.npz` per task with a JSON header (name, categories, versions, created) and a SHA-256 of
 the arrays; a file whose checksum does not match is reported and never used. Written to a
@@ -20,15 +21,16 @@ import numpy as np
 
 from rndf_protocol.errors import InvalidArgument, NotFound
 
-FORMAT = 2  # 2: the task carries its pair energy (EBM)
+FORMAT = 3  # 2: the task carries its pair energy (EBM); 3: A has its own frame points
 
 
 @dataclass
 class CompiledTask:
     name: str
     categories: dict[str, str]
-    query_points: np.ndarray  # (Q, 3) in the task frame (centred on the labelled point)
-    target_A: np.ndarray  # (Q, D)
+    query_points: np.ndarray  # (Q, 3) in the task frame (centred on the labelled point), for B
+    frame_points: np.ndarray  # (F, 3) in the task frame, for A: stage A localises the frame with them
+    target_A: np.ndarray  # (F, D)
     target_B: np.ndarray  # (Q, D)
     model_version: str
     created: float = 0.0
@@ -44,7 +46,7 @@ class CompiledTask:
     @property
     def checksum(self) -> str:
         h = hashlib.sha256()
-        for arr in (self.query_points, self.target_A, self.target_B, self.energy):
+        for arr in (self.query_points, self.frame_points, self.target_A, self.target_B, self.energy):
             h.update(np.ascontiguousarray(arr, np.float32).tobytes())
         h.update(json.dumps([self.name, self.categories, self.model_version, self.energy_hidden]).encode())
         return h.hexdigest()
@@ -67,6 +69,7 @@ def save_task(task: CompiledTask, directory: Path) -> Path:
     np.savez(
         buf,
         query_points=task.query_points.astype(np.float32),
+        frame_points=task.frame_points.astype(np.float32),
         target_A=task.target_A.astype(np.float32),
         target_B=task.target_B.astype(np.float32),
         energy=task.energy.astype(np.float32),
@@ -87,6 +90,7 @@ def load_task(path: Path) -> CompiledTask:
                 header["name"],
                 header["categories"],
                 d["query_points"],
+                d["frame_points"],
                 d["target_A"],
                 d["target_B"],
                 header["model_version"],

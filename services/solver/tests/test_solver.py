@@ -136,15 +136,21 @@ def test_distinct_frames_skip_near_duplicates():
     assert len(_distinct(poses, 5)) == 3 and len(_distinct(poses, 1)) == 1
 
 
-def test_query_points_spread_as_far_as_B_reaches(taught):
-    """The query cloud's spread follows B's size: a Gaussian whose std is B's radius."""
+def test_query_points_spread_as_far_as_B_reaches_and_frame_points_stay_close(taught):
+    """B's query cloud follows B's size (std = B's radius); A's frame points are a tighter
+    Gaussian (std = frame_spread x that radius) about the same labelled point."""
     core, demos = taught
     task = core.registry.get("bowl_small")
     radius = np.mean([np.linalg.norm(d.cloud_B - d.cloud_B.mean(0), axis=1).max() for d in demos[:3]])
     spread = task.query_points.std(0).mean()
     assert 0.85 * radius < spread < 1.15 * radius, f"query std {spread * 1000:.0f} mm for B of radius {radius * 1000:.0f} mm"
-    with pytest.raises(ValueError, match="query_spread"):
-        TeachConfig(query_spread=0.0)
+    frame = task.frame_points.std(0).mean()
+    tight = TeachConfig().frame_spread * radius
+    assert 0.85 * tight < frame < 1.15 * tight, f"frame std {frame * 1000:.0f} mm, expected {tight * 1000:.0f} mm"
+    assert task.target_A.shape[0] == len(task.frame_points) and task.target_B.shape[0] == len(task.query_points)
+    for field in ("query_spread", "frame_spread"):
+        with pytest.raises(ValueError, match=field):
+            TeachConfig(**{field: 0.0})
 
 
 class _ScriptedBackend:
@@ -175,7 +181,7 @@ def test_energy_ranks_only_among_candidates_close_to_the_best_descriptor_loss():
     from rndf_solver.taskfile import CompiledTask
 
     X = np.zeros((8, 3))
-    task = CompiledTask("t", {"A": "container", "B": "bottle"}, X, np.zeros((8, 4)), np.zeros((8, 4)), "v", energy=np.ones(3))
+    task = CompiledTask("t", {"A": "container", "B": "bottle"}, X, X, np.zeros((8, 4)), np.zeros((8, 4)), "v", energy=np.ones(3))
     clouds = {"A": np.zeros((50, 3)), "B": np.zeros((50, 3))}
     reply = solve(task, clouds, _ScriptedBackend(), SolveConfig(refine_candidates=3, frame_hypotheses=1))
     assert np.allclose(reply.T_B.matrix, np.eye(4)), "the tilted candidate, 30 % above the best loss, was ranked first"
@@ -204,7 +210,14 @@ def test_each_solution_names_the_task_frame_it_was_found_for():
             return RefineReply(req.poses[order], energies[order], "v", {}, order)
 
     task = CompiledTask(
-        "t", {"A": "container", "B": "bottle"}, np.zeros((8, 3)), np.zeros((8, 4)), np.zeros((8, 4)), "v", energy=np.ones(3)
+        "t",
+        {"A": "container", "B": "bottle"},
+        np.zeros((8, 3)),
+        np.zeros((8, 3)),
+        np.zeros((8, 4)),
+        np.zeros((8, 4)),
+        "v",
+        energy=np.ones(3),
     )
     clouds = {"A": np.zeros((50, 3)), "B": np.zeros((50, 3))}
     reply = solve(task, clouds, TwoFrames(), SolveConfig(refine_candidates=1, frame_hypotheses=2, solutions=2))
