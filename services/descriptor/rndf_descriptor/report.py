@@ -137,7 +137,7 @@ def report(data_dir: Path, real_dir: Path | None = None, samples: int = 64, weig
         entry = {
             "model": version,
             "sdf_l1": round(sdf["sdf_l1_mm"], 3),
-            "sdf_l1_keypoints": round(sdf["sdf_l1_keypoints_mm"], 3),
+            "sdf_l1_keypoints": round(sdf["sdf_l1_keypoints_mm"], 3) if "sdf_l1_keypoints_mm" in sdf else None,
             "iou": round(sdf["iou"], 4),
             "equivariance_rel_err": equivariance_error(model, test.points[0]),
             "keypoint_transfer_mm": round(float(np.median(errors)), 2),

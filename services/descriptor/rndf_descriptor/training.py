@@ -124,6 +124,8 @@ class CloudSet:
 
 def _at_keypoint(queries: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
     """(n, Q, 3) queries, (n, K, 3) keypoints (NaN where an instance lacks one) -> (n, Q) bool."""
+    if keypoints.shape[1] == 0:  # a user's meshes may have none
+        return np.zeros(queries.shape[:2], bool)
     dist = np.linalg.norm(queries[:, :, None] - keypoints[:, None], axis=-1)
     return np.nan_to_num(dist, nan=np.inf).min(-1) < KEYPOINT_RADIUS_M
 
@@ -152,11 +154,11 @@ def evaluate_sdf(model: NDF, data: CloudSet, samples: int = 128, near_m: float =
         occ_gt, occ_pred = gt[:, half:] < 0, pred[:, half:] < 0
         inter += int((occ_gt & occ_pred).sum())
         union += int((occ_gt | occ_pred).sum())
-    return {
-        "sdf_l1_mm": float(np.concatenate(errs).mean() * 1000),
-        "sdf_l1_keypoints_mm": float(np.concatenate(at_keypoints).mean() * 1000),
-        "iou": inter / max(union, 1),
-    }
+    figures = {"sdf_l1_mm": float(np.concatenate(errs).mean() * 1000), "iou": inter / max(union, 1)}
+    at_keypoints = np.concatenate(at_keypoints)
+    if len(at_keypoints):  # instances without keypoints have no such figure
+        figures["sdf_l1_keypoints_mm"] = float(at_keypoints.mean() * 1000)
+    return figures
 
 
 def _plot(history: list[dict], path: Path) -> None:

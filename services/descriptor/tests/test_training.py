@@ -120,3 +120,7 @@ def test_keypoint_queries_draw_near_surface_queries_at_labelled_keypoints(data):
     assert weighted >= 0.5 and weighted > uniform + 0.2, (uniform, weighted)
     with pytest.raises(ValueError, match="keypoint_queries"):
         TrainConfig(("bowl",), keypoint_queries=1.5)
+    from rndf_descriptor.training import _at_keypoint
+
+    no_keypoints = _at_keypoint(clouds.queries[:2], np.zeros((2, 0, 3), np.float32))  # a user's meshes may have none
+    assert no_keypoints.shape == (2, clouds.queries.shape[1]) and not no_keypoints.any()
