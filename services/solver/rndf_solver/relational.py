@@ -9,8 +9,9 @@ and found a rack's frame under its post's top instead of at a peg (docs/DESIGN.m
 
 The task's pair energy (EBM, eq. 8) is fitted by the descriptor service from the same demos.
 
-Solve (eq. 5 and 6): localise the query set on the new A (stage A), which places the query
-points in the world; then find the pose of B whose field at those points matches B's targets
+Solve (eq. 5 and 6): localise the frame points on the new A (stage A), which places the task
+frame, and with it B's query points, in the world; then find the pose of B whose field at those
+points matches B's targets
 (stage B): localising on B's start cloud gives P = T_B^-1. Stage B's best candidates are then
 refined on the energy (and, optionally, a collision term keeping B's points out of A), and
 ranked by it, those close to their frame's best stage-B loss first.
