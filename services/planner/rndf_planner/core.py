@@ -18,6 +18,10 @@ from rndf_planner.planning import Scene, plan_path, time_path
 from rndf_protocol.errors import InvalidArgument, NotFound, Unavailable
 from rndf_protocol.messages import ExecuteReply, ExecuteRequest, PlanReply, PlanRequest, Trajectory
 
+# random restarts for a waypoint's joint goal: beside a rack or a mug several arm branches reach
+# the same tool pose and only some are free of it
+GOAL_IK_SEEDS = 16
+
 
 def _interpolate_pose(a: np.ndarray, b: np.ndarray, s: float) -> np.ndarray:
     from scipy.spatial.transform import Rotation, Slerp
@@ -73,9 +77,17 @@ class PlannerCore:
             if req.linear and req.linear[k]:
                 segment = self._linear(scene, q, pose.matrix, k)
             else:
-                goal = self.robot.ik(pose.matrix, [q], rng=rng)
+                goal = self.robot.ik(pose.matrix, [q], rng=rng, random_seeds=GOAL_IK_SEEDS, accept=scene.valid)
                 if goal is None:
-                    raise NotFound(f"waypoints[{k}]: no inverse-kinematics solution within the joint limits")
+                    reachable = self.robot.ik(pose.matrix, [q], rng=rng) is not None
+                    raise NotFound(
+                        f"waypoints[{k}]: "
+                        + (
+                            "every inverse-kinematics solution found is in collision (with the obstacles, the table, or the held object)"
+                            if reachable
+                            else "no inverse-kinematics solution within the joint limits"
+                        )
+                    )
                 try:
                     found = plan_path(scene, q, goal, self.cfg.plan_timeout_s)
                 except InvalidArgument as exc:

@@ -8,6 +8,7 @@ locked open. `T_world_base` places the robot in the world (on the table).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -68,9 +69,12 @@ class Panda:
         tol: float = 1e-4,
         rng: np.random.Generator | None = None,
         random_seeds: int = 6,
+        accept: Callable[[np.ndarray], bool] | None = None,
     ) -> np.ndarray | None:
         """A joint configuration within limits reaching the pose (position and orientation), the
-        one nearest the first seed among those found, or None."""
+        one nearest the first seed among those found, or None. With `accept` (e.g. a scene's
+        collision test) only configurations it accepts count: another arm branch may be free
+        where the nearest one collides."""
         target = pin.SE3(np.linalg.inv(self.T_world_base) @ np.asarray(T_world_tcp, float))
         rng = rng or np.random.default_rng(0)
         starts = [np.asarray(s, float) for s in seeds] + [rng.uniform(self.lower, self.upper) for _ in range(random_seeds)]
@@ -81,7 +85,8 @@ class Panda:
                 pin.framesForwardKinematics(self.model, self.data, q)
                 err = pin.log6(self.data.oMf[self.tcp].actInv(target)).vector
                 if np.linalg.norm(err) < tol:
-                    found.append(q)
+                    if accept is None or accept(q):
+                        found.append(q)
                     break
                 J = pin.computeFrameJacobian(self.model, self.data, q, self.tcp, pin.ReferenceFrame.LOCAL)
                 dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), err)

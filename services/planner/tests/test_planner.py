@@ -34,6 +34,18 @@ def test_ik_reaches_the_pose_within_limits(core):
     assert robot.ik(_down(2.0, 0.0, 0.8).matrix, [HOME]) is None
 
 
+def test_ik_with_an_acceptance_test_finds_another_branch(core):
+    """Where the nearest configuration is rejected (as one in collision would be), IK returns a
+    different one that still reaches the pose, and None only when it finds none accepted."""
+    robot = core.robot
+    target = _down(0.5, 0.1, 0.85).matrix
+    nearest = robot.ik(target, [HOME])
+    q = robot.ik(target, [HOME], random_seeds=16, accept=lambda c: np.abs(c - nearest).max() > 0.3)
+    assert q is not None and np.abs(q - nearest).max() > 0.3
+    np.testing.assert_allclose(robot.fk(q), target, atol=1e-3)
+    assert robot.ik(target, [HOME], accept=lambda c: False) is None
+
+
 def test_plan_is_timed_within_limits_and_ends_at_the_goal(core):
     goal = _down(0.55, 0.15, 0.8)
     reply = core.plan(PlanRequest(HOME, [goal]))
