@@ -17,12 +17,13 @@ from scipy.spatial.transform import Rotation
 
 from rndf_sim.objects import ObjectInstance
 from rndf_sim.task_table import RELATIONS, relation
-from rndf_sim.world import World
+from rndf_sim.world import TABLE_HEIGHT, World
 
 __all__ = ["RELATIONS", "final_pose_B", "flip_test", "judge", "relation"]
 
 UPRIGHT_TOL_DEG = 15.0
 MAX_PENETRATION_M = 0.005
+HANG_MIN_HEIGHT_M = 0.03  # a hanging B touches A only this far above the table or more
 
 
 def _frame(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -70,6 +71,11 @@ def judge(world: World, task: str, settle_s: float = 2.0) -> tuple[bool, str, di
     if rel.needs_upright:
         checks["upright"] = bool(_tilt_deg(T_B) < UPRIGHT_TOL_DEG)
     checks["not_fallen"] = bool(T_B[2, 3] > 0.3)  # B did not drop to the floor
+    if not rel.needs_upright:
+        # hanging: A's peg carries all of B's weight. A mug slipped off onto the table or the
+        # rack's base (at most 2 cm tall) that leans on A touches A too, and is no success
+        low = [c for c in contacts if c[5][2] < TABLE_HEIGHT + HANG_MIN_HEIGHT_M]
+        checks["hanging"] = not low and not pb.getContactPoints(B, world.table, physicsClientId=world.client)
     deepest = -min((c[8] for c in contacts), default=0.0)  # contact distance < 0: penetration
     # the flip test applies to resting relations; a mug hanging on a peg is rightly caught by its
     # handle when the pair is turned over, so hanging relies on the penetration depth alone

@@ -48,6 +48,23 @@ def test_judge_accepts_the_relation_and_rejects_a_miss(world, task):
     assert not ok and not checks["contact"], reason
 
 
+def test_a_mug_fallen_onto_the_rack_base_is_not_hanging(world):
+    """It touches A, which the contact check alone took for success."""
+    rng = np.random.default_rng(0)
+    A = make_object("rack", SPLITS["test"][0])
+    B = make_object("mug", SPLITS["test"][1])
+    for role in list(world.objects):
+        world.remove(role)
+    T_A = world.place_upright("A", A, rng, xy=A_XY)
+    world.remove("A")
+    world.add_object("A", A, T_A, fixed=True)
+    T_B = world.place_upright("B", B, rng, xy=A_XY + np.array([0.06, 0.0]))
+    T_B[2, 3] += 0.03  # dropped from above the base's rim, it lands half on the base
+    world.set_pose("B", T_B)
+    ok, reason, checks = judge(world, "mug_on_rack")
+    assert checks["contact"] and not checks["hanging"] and not ok, reason
+
+
 def _identity(req: SolveRequest) -> SolveReply:
     assert set(req.clouds) == {"A", "B"} and all(len(c) > 100 for c in req.clouds.values())
     return SolveReply(Pose.identity(), [], {}, {}, "t@0", "m@0")
