@@ -315,6 +315,9 @@ class GraspRequest:
     cloud: np.ndarray = field(metadata=array(None, 3))  # the object to grasp
     obstacles: np.ndarray | None = field(default=None, metadata=array(None, 3))
     count: int = 10
+    # where B will be put (world transforms of B, e.g. the solved T_B and its turns): keep only
+    # grasps whose hand also clears the obstacles with B moved by at least one of them
+    places: list[Pose] = field(default_factory=list)
 
 
 @dataclass

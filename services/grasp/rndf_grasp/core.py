@@ -7,7 +7,8 @@ closest to straight down that is perpendicular to the closing line, and that app
 about the closing line by a few tilts (so a grasp exists for a place that needs the hand to
 come from the side, e.g. hanging a mug by its handle); each is rejected if the
 fingers or the palm would hit the object's other points, the obstacles (A) or the table, or if
-the arm cannot reach it. Survivors are ranked by antipodality, nearness to the centroid (less
+the arm cannot reach it, or (given the places B is bound for) if the hand would hit the
+obstacles at every one of them. Survivors are ranked by antipodality, nearness to the centroid (less
 torque when lifting) and how vertical the approach is.
 """
 
@@ -106,6 +107,8 @@ class GraspCore:
         a1, a2 = np.abs((normals[i] * u).sum(1)), np.abs((normals[j] * u).sum(1))
         centre = pts.mean(0)
         base = np.asarray(self.cfg.base)
+        places = [p.matrix for p in req.places]
+        empty = np.zeros((0, 3))  # at a place B has moved with the hand: only A can be in the way
         grasps: list[tuple[float, Grasp]] = []
         for k in range(len(i)):
             if len(grasps) >= 20 * req.count:
@@ -116,9 +119,28 @@ class GraspCore:
                 T = self._frame(pts[i[k]], pts[j[k]], tilt)
                 if np.linalg.norm(T[:3, 3] - base) > self.cfg.reach_m or self._collides(T, w, others, obstacles):
                     continue
+                if places and all(self._collides(P @ T, w, empty, obstacles) for P in places):
+                    continue
                 score = 0.5 * (a1[k] + a2[k]) - 5.0 * np.linalg.norm(T[:3, 3] - centre) + 0.3 * -T[2, 2]
                 grasps.append((float(score), Grasp(Pose(T), min(w, self.cfg.max_width + 0.005), float(score))))
         if not grasps:
             raise NotFound("no collision-free, reachable antipodal grasp found on this object")
         grasps.sort(key=lambda g: -g[0])
-        return GraspReply([g for _, g in grasps[: req.count]])
+        return GraspReply(_diverse([g for _, g in grasps], req.count))
+
+
+def _diverse(ranked: list[Grasp], count: int, spacing_m: float = 0.015, spacing_deg: float = 25.0) -> list[Grasp]:
+    """The best `count` grasps, skipping any within `spacing_m` and `spacing_deg` (of approach) of
+    one already taken (non-maximum suppression), then the skipped ones in rank order. Without
+    it the top grasps of a bottle were thirty copies of one mid-height ring, none of which can
+    lower the bottle into a container (the fingers meet its walls)."""
+    cos = np.cos(np.deg2rad(spacing_deg))
+    taken: list[Grasp] = []
+    skipped: list[Grasp] = []
+    for g in ranked:
+        T = g.pose.matrix
+        near = any(np.linalg.norm(T[:3, 3] - k.pose.matrix[:3, 3]) < spacing_m and T[:3, 2] @ k.pose.matrix[:3, 2] > cos for k in taken)
+        (skipped if near else taken).append(g)
+        if len(taken) == count:
+            break
+    return (taken + skipped)[:count]

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rndf_grasp.core import FINGER_HALF, GraspCore
+from rndf_grasp.core import FINGER_HALF, PALM_HALF, GraspCore
 from rndf_protocol import InvalidArgument, NotFound
-from rndf_protocol.messages import GraspRequest
+from rndf_protocol.messages import GraspRequest, Pose
 from rndf_sim.objects import make_object
 from rndf_sim.world import World
 
@@ -56,6 +56,31 @@ def test_obstacles_exclude_grasps_that_would_hit_them(clouds):
     except NotFound:  # every grasp near the slab is excluded, the blocked one with them
         others = []
     assert all(np.linalg.norm(g.pose.matrix[:3, 3] - best[:3, 3]) > 1e-6 for g in others)
+
+
+def test_places_exclude_grasps_whose_hand_would_hit_a_there(clouds):
+    """A container's wall where the best grasp's palm would be once the bottle is lowered into
+    it: with the place given, no proposed hand meets it there."""
+    core = GraspCore()
+    best = core.propose(GraspRequest(clouds["bottle"], count=1)).grasps[0].pose.matrix
+    place = np.eye(4)
+    place[:3, 3] = [0.0, 0.3, 0.0]  # B carried 30 cm sideways
+    palm = (place @ best)[:3, :3] @ np.array([0, 0, -0.045]) + (place @ best)[:3, 3]
+    wall = palm + np.random.default_rng(0).uniform(-0.02, 0.02, (300, 3))
+    grasps = core.propose(GraspRequest(clouds["bottle"], obstacles=wall, count=10, places=[Pose(place)])).grasps
+    assert grasps and all(np.linalg.norm(g.pose.matrix[:3, 3] - best[:3, 3]) > 1e-6 for g in grasps)
+    for g in grasps:
+        local = (wall - (place @ g.pose.matrix)[:3, 3]) @ (place @ g.pose.matrix)[:3, :3] - [0, 0, -0.045]
+        assert not np.any(np.all(np.abs(local) < PALM_HALF, axis=1))
+
+
+def test_proposals_are_spread_not_copies_of_one_grasp(clouds):
+    grasps = GraspCore().propose(GraspRequest(clouds["bottle"], count=10)).grasps
+    T = [g.pose.matrix for g in grasps]
+    for a in range(len(T)):
+        for b in range(a):
+            close = np.linalg.norm(T[a][:3, 3] - T[b][:3, 3]) < 0.015 and T[a][:3, 2] @ T[b][:3, 2] > np.cos(np.deg2rad(25))
+            assert not close, (a, b)
 
 
 def test_bad_requests():

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -212,7 +213,11 @@ def plan_pick_and_place(
             return pick, place_plan, T_B
         except RndfError as exc:
             errors.append(f"{stage}: {exc.message}")
-    raise NotFound(f"no grasp of {len(grasps)} at {len(places)} place poses led to a plannable pick and place: {errors[:3]}")
+    counts = Counter(errors)  # why, over all pairs
+    raise NotFound(
+        f"no grasp of {len(grasps)} at {len(places)} place poses led to a plannable pick and place: "
+        + "; ".join(f"{n}x {why}" for why, n in counts.most_common())
+    )
 
 
 def _execute(session, plan: PlanReply, timeout: float) -> ExecuteReply:
@@ -242,14 +247,18 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording:
                 recording.cloud(role, cloud)
             recording.cloud("B_solved", transform_points(solved.T_B.matrix, seg.clouds["B"]))
             recording.pose("T_B", solved.T_B.matrix)
+        places = place_options(task, solved.solutions[0])
         grasps = ep.run(
             "grasp",
             lambda: call(
-                session, keys.verb("grasp", "propose"), GraspRequest(seg.clouds["B"], seg.clouds["A"], GRASPS_TRIED), GraspReply, timeout
+                session,
+                keys.verb("grasp", "propose"),
+                GraspRequest(seg.clouds["B"], seg.clouds["A"], GRASPS_TRIED, [Pose(T) for T in places]),
+                GraspReply,
+                timeout,
             ),
         )
         state = call(session, keys.verb("sim", "robot_state"), RobotStateRequest(), RobotStateReply, timeout)
-        places = place_options(task, solved.solutions[0])
         pick, place, T_B = ep.run("plan", lambda: plan_pick_and_place(session, state.positions, grasps.grasps, places, seg.clouds, timeout))
         ep.T_B = T_B.tolist()
         if recording is not None:
