@@ -113,12 +113,36 @@ def _offset(T: np.ndarray, world: np.ndarray) -> Pose:
     return Pose(out)
 
 
+def _peg_axis(A: np.ndarray, B_placed: np.ndarray) -> np.ndarray | None:
+    """The direction, pointing away from A's middle, of the thin part of A that B is placed on
+    (a peg through a mug's handle): the main axis of A's points within 3 cm of A's ten points
+    nearest B, or None when B is not that near or those points are not elongated (no peg)."""
+    from scipy.spatial import cKDTree
+
+    gap, _ = cKDTree(B_placed).query(A)
+    nearest = np.argsort(gap)[:10]
+    if gap[nearest[0]] > 0.03:
+        return None
+    centre = A[nearest].mean(0)
+    local = A[np.linalg.norm(A - centre, axis=1) < 0.03]
+    if len(local) < 8:
+        return None
+    values, vectors = np.linalg.eigh(np.cov((local - local.mean(0)).T))
+    if values[2] < 4.0 * values[1]:
+        return None
+    axis = vectors[:, 2]
+    outward = centre - A.mean(0)
+    outward[2] = 0.0
+    return axis if axis @ outward >= 0 else -axis
+
+
 def clear_approach(A: np.ndarray, B_placed: np.ndarray, clearance: float = 0.006) -> np.ndarray:
     """Unit direction to back B away from its place pose along which it stays clear of A: straight
     up for an object set down on A, outward along the peg for a mug hung on a rack (its handle
-    is around the peg, so lifting it would catch). Candidates: up, then outward from A's centre
-    horizontally, tilted up a little; the first whose straight path keeps B's points `clearance`
-    from A's is used (up when none does)."""
+    is around the peg, so lifting it would catch; pegs rise 15-40 deg, so a horizontal path
+    catches too). Candidates: up, along the peg B is on (when there is one), outward from A's
+    centre horizontally, tilted up a little; the first whose straight path keeps B's points
+    `clearance` from A's is used (up when none does)."""
     from scipy.spatial import cKDTree
 
     tree = cKDTree(A)
@@ -126,7 +150,8 @@ def clear_approach(A: np.ndarray, B_placed: np.ndarray, clearance: float = 0.006
     outward[2] = 0.0
     outward /= max(np.linalg.norm(outward), 1e-9)
     up = np.array([0.0, 0.0, 1.0])
-    for d in (up, outward, outward + 0.3 * up):
+    peg = _peg_axis(A, B_placed)
+    for d in (up, *([] if peg is None else [peg]), outward, outward + 0.3 * up):
         d = d / np.linalg.norm(d)
         path = [B_placed + s * d for s in np.linspace(0.015, APPROACH_M, 7)]
         if all(tree.query(P, distance_upper_bound=clearance)[0].min() == np.inf for P in path):

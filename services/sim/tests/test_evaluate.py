@@ -111,6 +111,21 @@ def test_place_approach_backs_off_along_the_peg_for_a_hung_ring():
     np.testing.assert_allclose(clear_approach(np.concatenate([post, peg]), resting), [0, 0, 1])
 
 
+def test_place_approach_follows_a_rising_peg():
+    """A peg rising at 35 deg: backing off horizontally would catch the handle on it."""
+    from rndf_sim.demo import clear_approach
+
+    t = np.linspace(0, 1, 80)[:, None]
+    rise = np.array([np.cos(np.deg2rad(35)), 0.0, np.sin(np.deg2rad(35))])
+    post = t * [0.0, 0.0, 0.3]
+    peg = [0.0, 0.0, 0.15] + 0.12 * t * rise
+    angle = np.linspace(0, 2 * np.pi, 40)[:, None]
+    across = np.cross(rise, [0.0, 1.0, 0.0])
+    ring = [0.0, 0.0, 0.15] + 0.08 * rise + 0.02 * (np.cos(angle) * [0.0, 1.0, 0.0] + np.sin(angle) * across)
+    direction = clear_approach(np.concatenate([post, peg]), ring)
+    assert direction @ rise > 0.95, direction
+
+
 def test_keypoint_noise_moves_only_the_labelled_point_by_its_fraction_of_A():
     rng = np.random.default_rng(0)
     cloud_A = rng.uniform(0, [0.1, 0.2, 0.3], (400, 3))  # largest extent ~0.3 m
