@@ -14,13 +14,14 @@ class Relation:
     keypoint_A: str  # the labelled point x_AB, on A
     keypoint_B: str  # the point of B that the relation puts at x_AB (for diagnostics)
     needs_upright: bool
-    # turns of B about the vertical through x_AB that keep the relation: a mug hung by its handle
-    # hangs as well facing the other side of the peg; an upright bowl or bottle any way round
+    # turns of B about the vertical through x_AB that keep the relation: an upright bowl or
+    # bottle any way round; none for a mug hung on a peg, which rises 15-40 deg, so the turned
+    # mug's handle meets it crosswise (judged in place: 0 of 5 turned hangs held)
     place_turns_deg: tuple[float, ...] = ()
 
 
 RELATIONS = {
-    "mug_on_rack": Relation("mug_on_rack", "rack", "mug", "peg0_mid", "handle_centre", False, (180.0,)),
+    "mug_on_rack": Relation("mug_on_rack", "rack", "mug", "peg0_mid", "handle_centre", False),
     "bowl_on_mug": Relation("bowl_on_mug", "mug", "bowl", "rim_centre", "base_centre", True, (90.0, 180.0, 270.0)),
     "bottle_in_container": Relation(
         "bottle_in_container", "container", "bottle", "floor_centre", "base_centre", True, (90.0, 180.0, 270.0)

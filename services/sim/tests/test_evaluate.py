@@ -145,14 +145,15 @@ def test_place_options_turn_the_relation_about_the_vertical_through_its_frame():
     T_B, frame = np.eye(4), np.eye(4)
     T_B[:3, 3] = [0.1, 0.0, 0.0]
     frame[:3, 3] = [0.5, 0.2, 0.8]
-    hung = place_options("mug_on_rack", Solution(Pose(T_B), 0.0, Pose(frame)))
-    assert len(hung) == 2 and np.allclose(hung[0], T_B)
-    turn = hung[1] @ np.linalg.inv(T_B)  # applied after the solution, in the world
+    placed = place_options("bowl_on_mug", Solution(Pose(T_B), 0.0, Pose(frame)))
+    assert len(placed) == 4 and np.allclose(placed[0], T_B)
+    turn = placed[2] @ np.linalg.inv(T_B)  # the half turn, applied after the solution, in the world
     point = np.array([0.5, 0.2, 0.9])  # on the vertical through the frame: stays put under the turn
     np.testing.assert_allclose(turn[:3, :3] @ point + turn[:3, 3], point)
-    np.testing.assert_allclose(hung[1][:3, :3], np.diag([-1.0, -1.0, 1.0]), atol=1e-12)
-    assert len(place_options("bowl_on_mug", Solution(Pose(T_B), 0.0, Pose(frame)))) == 4
-    assert len(place_options("mug_on_rack", Solution(Pose(T_B), 0.0))) == 1, "no frame, no turn"
+    np.testing.assert_allclose(placed[2][:3, :3], np.diag([-1.0, -1.0, 1.0]), atol=1e-12)
+    assert len(place_options("bowl_on_mug", Solution(Pose(T_B), 0.0))) == 1, "no frame, no turn"
+    # a mug on a rising peg turned about the vertical meets the peg crosswise: no turn for hanging
+    assert len(place_options("mug_on_rack", Solution(Pose(T_B), 0.0, Pose(frame)))) == 1
 
 
 def test_awkward_hand_poses_are_tried_last():
