@@ -8,7 +8,7 @@ about the closing line by a few tilts (so a grasp exists for a place that needs 
 come from the side, e.g. hanging a mug by its handle); each is rejected if the
 fingers or the palm would hit the object's other points, the obstacles (A) or the table, or if
 the arm cannot reach it, or (given the places B is bound for) if the hand would hit the
-obstacles at every one of them. Survivors are ranked by antipodality, nearness to the centroid (less
+obstacles at every one of them (unless that leaves none). Survivors are ranked by antipodality, nearness to the centroid (less
 torque when lifting) and how vertical the approach is.
 """
 
@@ -110,6 +110,7 @@ class GraspCore:
         places = [p.matrix for p in req.places]
         empty = np.zeros((0, 3))  # at a place B has moved with the hand: only A can be in the way
         grasps: list[tuple[float, Grasp]] = []
+        blocked_at_place: list[tuple[float, Grasp]] = []
         for k in range(len(i)):
             if len(grasps) >= 20 * req.count:
                 break
@@ -119,10 +120,15 @@ class GraspCore:
                 T = self._frame(pts[i[k]], pts[j[k]], tilt)
                 if np.linalg.norm(T[:3, 3] - base) > self.cfg.reach_m or self._collides(T, w, others, obstacles):
                     continue
-                if places and all(self._collides(P @ T, w, empty, obstacles) for P in places):
-                    continue
                 score = 0.5 * (a1[k] + a2[k]) - 5.0 * np.linalg.norm(T[:3, 3] - centre) + 0.3 * -T[2, 2]
-                grasps.append((float(score), Grasp(Pose(T), min(w, self.cfg.max_width + 0.005), float(score))))
+                grasp = (float(score), Grasp(Pose(T), min(w, self.cfg.max_width + 0.005), float(score)))
+                if places and all(self._collides(P @ T, w, empty, obstacles) for P in places):
+                    blocked_at_place.append(grasp)
+                else:
+                    grasps.append(grasp)
+        # the hand boxes are coarser than the planner's arm model: with no grasp clear at any
+        # place, let the planner judge the others rather than propose nothing
+        grasps = grasps or blocked_at_place
         if not grasps:
             raise NotFound("no collision-free, reachable antipodal grasp found on this object")
         grasps.sort(key=lambda g: -g[0])

@@ -74,6 +74,16 @@ def test_places_exclude_grasps_whose_hand_would_hit_a_there(clouds):
         assert not np.any(np.all(np.abs(local) < PALM_HALF, axis=1))
 
 
+def test_a_place_no_hand_clears_still_gets_grasps_for_the_planner_to_judge(clouds):
+    core = GraspCore()
+    place = np.eye(4)
+    place[:3, 3] = [0.0, 0.6, 0.0]  # far enough that the box around it is nowhere near the pick
+    placed = clouds["bottle"] + place[:3, 3]
+    box = placed.min(0) - 0.12 + np.random.default_rng(0).uniform(0, 1, (20000, 3)) * (placed.max(0) - placed.min(0) + 0.24)
+    fallback = core.propose(GraspRequest(clouds["bottle"], obstacles=box, count=5, places=[Pose(place)])).grasps
+    assert len(fallback) == 5 and [g.score for g in fallback] == sorted((g.score for g in fallback), reverse=True)
+
+
 def test_proposals_are_spread_not_copies_of_one_grasp(clouds):
     grasps = GraspCore().propose(GraspRequest(clouds["bottle"], count=10)).grasps
     T = [g.pose.matrix for g in grasps]
