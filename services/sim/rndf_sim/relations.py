@@ -74,7 +74,7 @@ def judge(world: World, task: str, settle_s: float = 2.0) -> tuple[bool, str, di
     if not rel.needs_upright:
         # hanging: A's peg carries all of B's weight. A mug slipped off onto the table or the
         # rack's base (at most 2 cm tall) that leans on A touches A too, and is no success
-        low = [c for c in contacts if c[5][2] < TABLE_HEIGHT + HANG_MIN_HEIGHT_M]
+        low = any(c[5][2] < TABLE_HEIGHT + HANG_MIN_HEIGHT_M for c in contacts)  # c[5]: position on A
         checks["hanging"] = not low and not pb.getContactPoints(B, world.table, physicsClientId=world.client)
     deepest = -min((c[8] for c in contacts), default=0.0)  # contact distance < 0: penetration
     # the flip test applies to resting relations; a mug hanging on a peg is rightly caught by its
