@@ -15,6 +15,9 @@ class PlannerConfig(ServiceConfig):
     plan_timeout_s: float = 3.0
     linear_step_m: float = 0.01  # IK spacing along straight tool lines
     open_width: float = 0.08
+    # a held object that starts and ends level is carried within this tilt: tilted, a bottle held
+    # by its neck pivoted between the fingers under its own weight and was set down askew
+    carry_tilt_deg: float = 15.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -22,3 +25,5 @@ class PlannerConfig(ServiceConfig):
             raise ValueError("PlannerConfig.base: three numbers (the robot base position)")
         if not 0 < self.speed <= 1:
             raise ValueError(f"PlannerConfig.speed: must be in (0, 1], got {self.speed}")
+        if not 0 < self.carry_tilt_deg <= 180:
+            raise ValueError(f"PlannerConfig.carry_tilt_deg: must be in (0, 180], got {self.carry_tilt_deg}")

@@ -55,6 +55,19 @@ class PlannerCore:
             path.append(q)
         return path
 
+    def _level_carry(self, req: PlanRequest, q: np.ndarray) -> dict:
+        """Scene arguments that keep a held object level on the way: when something is carried
+        and is level (within `carry_tilt_deg`) at the start and at every free-space waypoint,
+        the axis that is up now stays up (an object turned on its way, as a mug to hang, is free)."""
+        if req.carried is None:
+            return {}
+        level = self.robot.fk(q)[2, :3]  # world up, in the tool frame at the start
+        limit = np.cos(np.radians(self.cfg.carry_tilt_deg))
+        free = [pose.matrix for k, pose in enumerate(req.waypoints) if not (req.linear and req.linear[k])]
+        if all(T[2, :3] @ level >= limit for T in free):
+            return {"level": level, "max_tilt_deg": self.cfg.carry_tilt_deg}
+        return {}
+
     def plan(self, req: PlanRequest) -> PlanReply:
         start_t = time.perf_counter()
         if not req.waypoints:
@@ -66,7 +79,7 @@ class PlannerCore:
         if np.any(q < self.robot.lower - 1e-6) or np.any(q > self.robot.upper + 1e-6):
             raise InvalidArgument("start: outside the Panda's joint limits")
         obstacles = np.zeros((0, 3)) if req.obstacles is None else np.asarray(req.obstacles, float)
-        scene = Scene(self.robot, obstacles, self.cfg.table_height, req.carried)
+        scene = Scene(self.robot, obstacles, self.cfg.table_height, req.carried, **self._level_carry(req, q))
         rng = np.random.default_rng(0)
         # a plan that starts while holding something (a place) must not open on its way
         width = self.cfg.open_width if req.gripper_start is None else float(req.gripper_start)

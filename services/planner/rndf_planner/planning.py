@@ -1,7 +1,9 @@
 """Collision-free joint-space paths (OMPL RRT-Connect) and their timing (toppra).
 
 Validity of a configuration: every collision sphere of the arm (and of the carried object's
-points, attached to the tool frame) keeps clear of the obstacle cloud and above the table.
+points, attached to the tool frame) keeps clear of the obstacle cloud and above the table, and a
+carried object that must stay level (its `level` axis, in the tool frame) keeps within
+`max_tilt_deg` of vertical.
 A straight joint-space segment is tried first; OMPL is asked only when it collides.
 """
 
@@ -26,7 +28,14 @@ ACCELERATION_LIMIT = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
 
 class Scene:
     def __init__(
-        self, robot: Panda, obstacles: np.ndarray, table_height: float, carried: np.ndarray | None = None, margin: float = 0.01
+        self,
+        robot: Panda,
+        obstacles: np.ndarray,
+        table_height: float,
+        carried: np.ndarray | None = None,
+        margin: float = 0.01,
+        level: np.ndarray | None = None,
+        max_tilt_deg: float = 180.0,
     ) -> None:
         self.robot = robot
         self.obstacles = obstacles
@@ -34,6 +43,8 @@ class Scene:
         self.table_height = table_height
         self.carried = carried  # (M, 3) points in the tool frame
         self.margin = margin
+        self.level = level  # (3,) unit axis in the tool frame that must point up, or None
+        self.min_level_cos = float(np.cos(np.radians(max_tilt_deg)))
 
     def valid(self, q: np.ndarray) -> bool:
         centres, radii = self.robot.spheres(q)
@@ -41,8 +52,11 @@ class Scene:
             return False
         if self.tree is not None and np.any(self.tree.query(centres)[0] < radii + self.margin):
             return False
-        if self.carried is not None:
+        if self.carried is not None or self.level is not None:
             T = self.robot.fk(q)
+        if self.level is not None and T[2, :3] @ self.level < self.min_level_cos:
+            return False
+        if self.carried is not None:
             pts = transform_points(T, self.carried)
             if np.any(pts[:, 2] < self.table_height + 0.003):
                 return False

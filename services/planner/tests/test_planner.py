@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from rndf_planner.core import PlannerCore
 from rndf_planner.kinematics import HOME
@@ -108,3 +109,26 @@ def test_bad_requests(core):
         core.plan(PlanRequest(HOME, [_down(0.5, 0.0, 0.8)], linear=[True, False]))
     with pytest.raises(NotFound, match="inverse-kinematics"):
         core.plan(PlanRequest(HOME, [_down(1.5, 0.0, 0.8)]))
+
+
+def _tilts(core, positions: np.ndarray, start: np.ndarray) -> np.ndarray:
+    up = core.robot.fk(start)[2, :3]  # world up in the tool frame at the start
+    return np.degrees(np.arccos(np.clip([core.robot.fk(q)[2, :3] @ up for q in positions], -1, 1)))
+
+
+def test_a_held_object_that_starts_and_ends_level_is_carried_level(core):
+    """Around a wall the free path tilted the hand 25 deg; something held that is level at both
+    ends (a bottle to set down upright) stays within `carry_tilt_deg` all the way."""
+    ys, zs, xs = np.linspace(-0.05, 0.05, 15)[::7], np.linspace(0.63, 1.05, 30), np.linspace(0.35, 0.7, 30)
+    wall = np.array([[x, y, z] for x in xs for y in ys for z in zs])
+    stick = np.array([[0.0, 0.0, z] for z in np.linspace(0.0, 0.08, 5)])  # held along the tool axis
+    start = core.robot.ik(_down(0.5, 0.25, 0.8).matrix, [HOME])
+    traj = core.plan(PlanRequest(start, [_down(0.5, -0.25, 0.8)], obstacles=wall, carried=stick, gripper_start=0.0)).trajectory
+    # checked at the planner's states; the timed spline between them may stray a little
+    assert _tilts(core, traj.positions, start).max() < core.cfg.carry_tilt_deg + 2.0
+    # an object turned on its way (a mug to hang) is not held level
+    turned = _down(0.5, -0.2, 0.85).matrix @ np.block(
+        [[Rotation.from_euler("x", 60, degrees=True).as_matrix(), np.zeros((3, 1))], [0, 0, 0, 1]]
+    )
+    traj = core.plan(PlanRequest(start, [Pose(turned)], carried=stick, gripper_start=0.0)).trajectory
+    assert _tilts(core, traj.positions[-1:], start)[0] == pytest.approx(60.0, abs=1.0)

@@ -159,17 +159,40 @@ def clear_approach(A: np.ndarray, B_placed: np.ndarray, clearance: float = 0.006
     return up
 
 
-def place_options(task: str, solution: Solution) -> list[np.ndarray]:
+def _levelled(T_B: np.ndarray, pivot: np.ndarray) -> np.ndarray:
+    """T_B with its tilt taken out (the least rotation that brings its image of the vertical back
+    to vertical), pivoting about `pivot`: B, standing upright now, ends upright, turned only
+    about the vertical."""
+    up = T_B[:3, 2]  # where T_B takes the world's up
+    axis = np.cross(up, [0.0, 0.0, 1.0])
+    sin = np.linalg.norm(axis)
+    if sin < 1e-9:
+        return T_B.copy()
+    Q = Rotation.from_rotvec(axis / sin * np.arctan2(sin, up[2])).as_matrix()
+    out = np.eye(4)
+    out[:3, :3] = Q @ T_B[:3, :3]
+    out[:3, 3] = Q @ (T_B[:3, 3] - pivot) + pivot
+    return out
+
+
+def place_options(task: str, solution: Solution, cloud_B: np.ndarray) -> list[np.ndarray]:
     """The solution's T_B, then the same relation turned about the vertical through its task
-    frame's origin (x_AB on this A) by the task's symmetric turns."""
-    options = [solution.T_B.matrix]
-    if solution.frame is not None:
-        centre = solution.frame.matrix[:3, 3]
-        for deg in relation(task).place_turns_deg:
+    frame's origin (x_AB on this A) by the task's symmetric turns. B stands upright on the table
+    here, so for a task whose B must end upright the solution is levelled first, about that
+    origin (or B's placed centre): its tilt is the solver's error (in 20 scenes of bottles it
+    reached 27-61 deg in 3, which then failed; levelled, all 20 held when set in place)."""
+    T_B = solution.T_B.matrix
+    rel = relation(task)
+    centre = solution.frame.matrix[:3, 3] if solution.frame is not None else None
+    if rel.needs_upright:
+        T_B = _levelled(T_B, centre if centre is not None else transform_points(T_B, cloud_B).mean(0))
+    options = [T_B]
+    if centre is not None:
+        for deg in rel.place_turns_deg:
             turn = np.eye(4)
             turn[:3, :3] = Rotation.from_euler("z", deg, degrees=True).as_matrix()
             turn[:3, 3] = centre - turn[:3, :3] @ centre
-            options.append(turn @ solution.T_B.matrix)
+            options.append(turn @ T_B)
     return options
 
 
@@ -272,7 +295,7 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording:
                 recording.cloud(role, cloud)
             recording.cloud("B_solved", transform_points(solved.T_B.matrix, seg.clouds["B"]))
             recording.pose("T_B", solved.T_B.matrix)
-        places = place_options(task, solved.solutions[0])
+        places = place_options(task, solved.solutions[0], seg.clouds["B"])
         grasps = ep.run(
             "grasp",
             lambda: call(

@@ -118,6 +118,21 @@ class World:
                 flags=pb.URDF_USE_SELF_COLLISION,
                 physicsClientId=self.client,
             )
+            # the real hand drives both fingers from one motor; two independent position-controlled
+            # fingers squeezing an object can drift together sideways (a bottle moved 1-4 cm in
+            # the hand on closing, and was then set down that far from its place), so gear them
+            fingers = pb.createConstraint(
+                self.robot,
+                FINGER_JOINTS[0],
+                self.robot,
+                FINGER_JOINTS[1],
+                pb.JOINT_GEAR,
+                [1, 0, 0],
+                [0, 0, 0],
+                [0, 0, 0],
+                physicsClientId=self.client,
+            )
+            pb.changeConstraint(fingers, gearRatio=-1, erp=0.1, maxForce=50, physicsClientId=self.client)
         self.cameras = cameras if cameras is not None else default_cameras()
         self.objects: dict[str, int] = {}
         if self.robot is not None:

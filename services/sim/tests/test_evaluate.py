@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from rndf_protocol import InvalidArgument
 from rndf_protocol.messages import Demo, Pose, SolveReply, SolveRequest
@@ -145,15 +146,36 @@ def test_place_options_turn_the_relation_about_the_vertical_through_its_frame():
     T_B, frame = np.eye(4), np.eye(4)
     T_B[:3, 3] = [0.1, 0.0, 0.0]
     frame[:3, 3] = [0.5, 0.2, 0.8]
-    placed = place_options("bowl_on_mug", Solution(Pose(T_B), 0.0, Pose(frame)))
+    cloud_B = np.random.default_rng(0).normal(size=(50, 3))
+    placed = place_options("bowl_on_mug", Solution(Pose(T_B), 0.0, Pose(frame)), cloud_B)
     assert len(placed) == 4 and np.allclose(placed[0], T_B)
     turn = placed[2] @ np.linalg.inv(T_B)  # the half turn, applied after the solution, in the world
     point = np.array([0.5, 0.2, 0.9])  # on the vertical through the frame: stays put under the turn
     np.testing.assert_allclose(turn[:3, :3] @ point + turn[:3, 3], point)
     np.testing.assert_allclose(placed[2][:3, :3], np.diag([-1.0, -1.0, 1.0]), atol=1e-12)
-    assert len(place_options("bowl_on_mug", Solution(Pose(T_B), 0.0))) == 1, "no frame, no turn"
+    assert len(place_options("bowl_on_mug", Solution(Pose(T_B), 0.0), cloud_B)) == 1, "no frame, no turn"
     # a mug on a rising peg turned about the vertical meets the peg crosswise: no turn for hanging
-    assert len(place_options("mug_on_rack", Solution(Pose(T_B), 0.0, Pose(frame)))) == 1
+    assert len(place_options("mug_on_rack", Solution(Pose(T_B), 0.0, Pose(frame)), cloud_B)) == 1
+
+
+def test_a_tilted_solution_for_an_upright_task_is_levelled_about_its_frame():
+    from rndf_protocol.messages import Solution
+    from rndf_sim.demo import place_options
+
+    frame = np.eye(4)
+    frame[:3, 3] = [0.5, 0.2, 0.7]
+    yaw, tilt = Rotation.from_euler("z", 40, degrees=True), Rotation.from_rotvec([0.3, -0.2, 0.0])
+    T_B = np.eye(4)
+    T_B[:3, :3] = (tilt * yaw).as_matrix()
+    T_B[:3, 3] = frame[:3, 3] - T_B[:3, :3] @ np.array([0.52, 0.18, 0.66])  # (0.52, 0.18, 0.66) goes to the frame
+    cloud_B = np.random.default_rng(0).normal(size=(50, 3))
+    level = place_options("bottle_in_container", Solution(Pose(T_B), 0.0, Pose(frame)), cloud_B)[0]
+    np.testing.assert_allclose(level[:3, 2], [0.0, 0.0, 1.0], atol=1e-9)  # upright stays upright
+    np.testing.assert_allclose(level[:3, :3] @ [0.52, 0.18, 0.66] + level[:3, 3], frame[:3, 3], atol=1e-9)
+    # the least correction: the turn about the vertical is the solution's own
+    assert abs(np.degrees(np.arctan2(level[1, 0], level[0, 0])) - 40.0) < 8.0
+    hanging = place_options("mug_on_rack", Solution(Pose(T_B), 0.0, Pose(frame)), cloud_B)[0]
+    np.testing.assert_allclose(hanging, T_B)  # a hung mug is tilted on purpose
 
 
 def test_awkward_hand_poses_are_tried_last():

@@ -84,3 +84,26 @@ def test_dropped_cameras_and_bad_requests(world):
         core.capture(CaptureRequest(cameras=5))
     with pytest.raises(InvalidArgument, match="category"):
         core.reset(ResetRequest({"A": ObjectSpec("teapot", 1)}))
+
+
+def test_a_grasped_bottle_stays_where_the_hand_closed_on_it(world):
+    """The fingers are geared as on the real hand: two independently driven fingers squeezing an
+    object let the pair drift sideways (a bottle moved 1-4 cm along the closing axis), and the
+    place computed from the grasp was then off by as much."""
+    from rndf_grasp.core import GraspCore
+    from rndf_planner.core import PlannerCore
+    from rndf_protocol.messages import GraspRequest
+    from rndf_sim.demo import pick_request
+    from rndf_sim.world import HOME
+
+    for role in list(world.objects):
+        world.remove(role)
+    world.reset_robot(HOME, 0.08)
+    T0 = world.place_upright("B", make_object("bottle", 1004), np.random.default_rng(0), xy=np.array([0.5, -0.15]))
+    G = GraspCore().propose(GraspRequest(world.object_cloud("B", world.capture(4)), count=3)).grasps[0].pose.matrix
+    pick = PlannerCore().plan(pick_request(world.joint_state()[0], G)).trajectory
+    world.follow(pick.times, pick.positions, pick.gripper)
+    assert world.pose("B")[2, 3] - T0[2, 3] > 0.1, "the bottle was not lifted"
+    planned = np.linalg.inv(G) @ T0  # the bottle in the hand, had it not moved on closing
+    held = np.linalg.inv(world.tcp_pose()) @ world.pose("B")
+    assert abs(held[1, 3] - planned[1, 3]) < 0.005, f"moved {1000 * (held[1, 3] - planned[1, 3]):.0f} mm along the closing axis"
