@@ -12,6 +12,8 @@ class PlannerConfig(ServiceConfig):
     base: tuple[float, ...] = (0.0, 0.0, 0.625)  # robot base position in the world (on the table)
     table_height: float = 0.625
     speed: float = 0.4  # fraction of the Panda's velocity and acceleration limits
+    # the same while holding something: swung at 2-4 rad/s, a bottle pivoted between the fingers
+    carry_speed: float = 0.2
     plan_timeout_s: float = 3.0
     linear_step_m: float = 0.01  # IK spacing along straight tool lines
     open_width: float = 0.08
@@ -23,7 +25,8 @@ class PlannerConfig(ServiceConfig):
         super().__post_init__()
         if len(self.base) != 3:
             raise ValueError("PlannerConfig.base: three numbers (the robot base position)")
-        if not 0 < self.speed <= 1:
-            raise ValueError(f"PlannerConfig.speed: must be in (0, 1], got {self.speed}")
+        for name in ("speed", "carry_speed"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ValueError(f"PlannerConfig.{name}: must be in (0, 1], got {getattr(self, name)}")
         if not 0 < self.carry_tilt_deg <= 180:
             raise ValueError(f"PlannerConfig.carry_tilt_deg: must be in (0, 180], got {self.carry_tilt_deg}")

@@ -115,7 +115,7 @@ class PlannerCore:
                 path.append(path[-1])  # hold still while the gripper moves
                 widths.append(width)
             q = path[-1]
-        times, positions, gripper = self._timed(path, widths)
+        times, positions, gripper = self._timed(path, widths, self.cfg.speed if req.carried is None else self.cfg.carry_speed)
         return PlanReply(Trajectory(times, positions, gripper), {"plan_s": time.perf_counter() - start_t, "duration_s": float(times[-1])})
 
     def execute(self, req: ExecuteRequest) -> ExecuteReply:
@@ -132,13 +132,13 @@ class PlannerCore:
             raise Unavailable("no robot driver is connected to this planner")
         return self.driver(req)
 
-    def _timed(self, path: list[np.ndarray], widths: list[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _timed(self, path: list[np.ndarray], widths: list[float], speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Time each run of equal gripper width separately; a gripper change is a 0.5 s pause."""
         times, positions, gripper = [np.zeros(1)], [path[0][None]], [np.array([widths[0]])]
         t0, start = 0.0, 0
         for k in range(1, len(path) + 1):
             if k == len(path) or widths[k] != widths[start]:
-                ts, qs = time_path(self.robot, path[start:k] if k - start > 1 else path[start : start + 1], self.cfg.speed)
+                ts, qs = time_path(self.robot, path[start:k] if k - start > 1 else path[start : start + 1], speed)
                 times.append(t0 + ts[1:] if len(ts) > 1 else np.zeros(0))
                 positions.append(qs[1:])
                 gripper.append(np.full(max(len(ts) - 1, 0), widths[start]))

@@ -126,6 +126,8 @@ def test_a_held_object_that_starts_and_ends_level_is_carried_level(core):
     traj = core.plan(PlanRequest(start, [_down(0.5, -0.25, 0.8)], obstacles=wall, carried=stick, gripper_start=0.0)).trajectory
     # checked at the planner's states; the timed spline between them may stray a little
     assert _tilts(core, traj.positions, start).max() < core.cfg.carry_tilt_deg + 2.0
+    vel = np.diff(traj.positions, axis=0) / np.diff(traj.times)[:, None]
+    assert np.all(np.abs(vel) <= core.robot.velocity_limit * core.cfg.carry_speed * 1.1 + 1e-3), "carried at the slower speed"
     # an object turned on its way (a mug to hang) is not held level
     turned = _down(0.5, -0.2, 0.85).matrix @ np.block(
         [[Rotation.from_euler("x", 60, degrees=True).as_matrix(), np.zeros((3, 1))], [0, 0, 0, 1]]
