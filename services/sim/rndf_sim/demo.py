@@ -163,16 +163,11 @@ def _levelled(T_B: np.ndarray, pivot: np.ndarray) -> np.ndarray:
     """T_B with its tilt taken out (the least rotation that brings its image of the vertical back
     to vertical), pivoting about `pivot`: B, standing upright now, ends upright, turned only
     about the vertical."""
-    up = T_B[:3, 2]  # where T_B takes the world's up
-    axis = np.cross(up, [0.0, 0.0, 1.0])
-    sin = np.linalg.norm(axis)
-    if sin < 1e-9:
-        return T_B.copy()
-    Q = Rotation.from_rotvec(axis / sin * np.arctan2(sin, up[2])).as_matrix()
-    out = np.eye(4)
-    out[:3, :3] = Q @ T_B[:3, :3]
-    out[:3, 3] = Q @ (T_B[:3, 3] - pivot) + pivot
-    return out
+    tilt, _ = Rotation.align_vectors([[0.0, 0.0, 1.0]], [T_B[:3, 2]])  # one pair: the least rotation
+    tilt_out = np.eye(4)
+    tilt_out[:3, :3] = tilt.as_matrix()
+    tilt_out[:3, 3] = pivot - tilt_out[:3, :3] @ pivot
+    return tilt_out @ T_B
 
 
 def place_options(task: str, solution: Solution, cloud_B: np.ndarray) -> list[np.ndarray]:
