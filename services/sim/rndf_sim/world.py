@@ -119,8 +119,8 @@ class World:
                 physicsClientId=self.client,
             )
             # the real hand drives both fingers from one motor; two independent position-controlled
-            # fingers squeezing an object can drift together sideways (a bottle moved 1-4 cm in
-            # the hand on closing, and was then set down that far from its place), so gear them
+            # fingers squeezing an object can drift together sideways (a bottle moved 6-14 mm, up
+            # to 40 mm, in the hand on the lift, and was then set down that far off), so gear them
             fingers = pb.createConstraint(
                 self.robot,
                 FINGER_JOINTS[0],
