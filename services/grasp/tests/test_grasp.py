@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from rndf_grasp.config import GraspConfig
 from rndf_grasp.core import FINGER_HALF, PALM_HALF, GraspCore
 from rndf_protocol import InvalidArgument, NotFound
 from rndf_protocol.messages import GraspRequest, Pose
@@ -55,7 +56,17 @@ def test_obstacles_exclude_grasps_that_would_hit_them(clouds):
         others = core.propose(GraspRequest(clouds["bottle"], obstacles=slab, count=5)).grasps
     except NotFound:  # every grasp near the slab is excluded, the blocked one with them
         others = []
-    assert all(np.linalg.norm(g.pose.matrix[:3, 3] - best[:3, 3]) > 1e-6 for g in others)
+    # the blocked hand pose is gone; the same contacts approached from another side (a tilt
+    # about the closing line) keep their palm clear of the slab and may stay
+    assert not any(np.allclose(g.pose.matrix, best, atol=1e-6) for g in others)
+    for g in others:
+        assert not _palm_meets(g.pose.matrix, slab), "a proposed hand's palm meets the slab"
+
+
+def _palm_meets(T: np.ndarray, points: np.ndarray) -> bool:
+    local = (points - T[:3, 3]) @ T[:3, :3]
+    centre = np.array([0.0, 0.0, -GraspConfig().finger_depth - PALM_HALF[2]])
+    return bool(np.any(np.all(np.abs(local - centre) < PALM_HALF, axis=1)))
 
 
 def test_places_exclude_grasps_whose_hand_would_hit_a_there(clouds):

@@ -88,17 +88,24 @@ def visual_file(obj: ObjectInstance) -> Path:
     return _cached(obj, "visual", obj.mesh.export)
 
 
+# Fine enough that a mug's handle keeps its hole: at 200 K voxels and concavity 0.0015 the hulls
+# bridged into it and a peg through an exactly placed handle met them 3-5 mm deep, so the judge
+# rejected 10 of 40 ideal hangs as interpenetrating (9 of 40 at 400 K; 1 of 40 with these,
+# about 10 s per mesh once, cached). docs/DESIGN.md "Success check".
+VHACD = {"resolution": 1_000_000, "concavity": 0.0005, "maxNumVerticesPerCH": 64}
+
+
 def collision_file(obj: ObjectInstance) -> Path:
-    """VHACD decomposition of `obj` as an OBJ of convex parts (cached by geometry digest)."""
+    """VHACD decomposition of `obj` as an OBJ of convex parts (cached by geometry digest and the
+    decomposition's settings)."""
 
     def decompose(tmp: Path) -> None:
         with _quiet_stdout():  # VHACD prints its progress bars to the C stdout
-            pb.vhacd(
-                str(visual_file(obj)), str(tmp), str(tmp.with_suffix(".log")), resolution=200000, concavity=0.0015, maxNumVerticesPerCH=48
-            )
+            pb.vhacd(str(visual_file(obj)), str(tmp), str(tmp.with_suffix(".log")), **VHACD)
         tmp.with_suffix(".log").unlink(missing_ok=True)
 
-    return _cached(obj, "collision", decompose)
+    settings = "_".join(f"{value:g}" for value in VHACD.values())
+    return _cached(obj, f"collision_{settings}", decompose)
 
 
 class World:

@@ -49,6 +49,21 @@ def test_judge_accepts_the_relation_and_rejects_a_miss(world, task):
     assert not ok and not checks["contact"], reason
 
 
+@pytest.mark.parametrize(("rack", "mug"), [(1136, 1026), (1139, 1076)])
+def test_a_mug_hung_exactly_on_its_peg_is_not_taken_for_interpenetration(world, rack, mug):
+    """Pairs whose exact hang the coarser collision hulls rejected (the handle's hole filled)."""
+    rng = np.random.default_rng(0)
+    A, B = make_object("rack", rack), make_object("mug", mug)
+    for role in list(world.objects):
+        world.remove(role)
+    T_A = world.place_upright("A", A, rng, xy=A_XY)
+    world.remove("A")
+    world.add_object("A", A, T_A, fixed=True)
+    world.add_object("B", B, final_pose_B("mug_on_rack", A, T_A, B, rng))
+    ok, reason, checks = judge(world, "mug_on_rack")
+    assert ok, (reason, checks)
+
+
 def test_a_mug_fallen_onto_the_rack_base_is_not_hanging(world):
     """It touches A, which the contact check alone took for success."""
     rng = np.random.default_rng(0)
