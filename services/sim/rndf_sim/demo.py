@@ -290,7 +290,9 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording:
                 recording.cloud(role, cloud)
             recording.cloud("B_solved", transform_points(solved.T_B.matrix, seg.clouds["B"]))
             recording.pose("T_B", solved.T_B.matrix)
-        places = place_options(task, solved.solutions[0], seg.clouds["B"])
+        # every returned solution's places, the best one's first: where the arm cannot reach
+        # the best hang, a runner-up (another peg, or the same one otherwise turned) may do
+        places = [T for solution in solved.solutions for T in place_options(task, solution, seg.clouds["B"])]
         grasps = ep.run(
             "grasp",
             lambda: call(
