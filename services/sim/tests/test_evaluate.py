@@ -28,17 +28,23 @@ def world():
     w.close()
 
 
+def _fixed_A(world: World, A, rng: np.random.Generator) -> np.ndarray:
+    """An empty world but for A, upright at A_XY and held fixed (as the eval holds it)."""
+    for role in list(world.objects):
+        world.remove(role)
+    T_A = world.place_upright("A", A, rng, xy=A_XY)
+    world.remove("A")
+    world.add_object("A", A, T_A, fixed=True)
+    return T_A
+
+
 @pytest.mark.parametrize("task", sorted(RELATIONS))
 def test_judge_accepts_the_relation_and_rejects_a_miss(world, task):
     rel = relation(task)
     rng = np.random.default_rng(0)
     A = make_object(rel.category_A, SPLITS["test"][0])
     B = make_object(rel.category_B, SPLITS["test"][1])
-    for role in list(world.objects):
-        world.remove(role)
-    T_A = world.place_upright("A", A, rng, xy=A_XY)
-    world.remove("A")
-    world.add_object("A", A, T_A, fixed=True)
+    T_A = _fixed_A(world, A, rng)
     world.add_object("B", B, final_pose_B(task, A, T_A, B, rng))
     ok, reason, checks = judge(world, task)
     assert ok, (reason, checks)
@@ -54,11 +60,7 @@ def test_a_mug_hung_exactly_on_its_peg_is_not_taken_for_interpenetration(world, 
     """Pairs whose exact hang the coarser collision hulls rejected (the handle's hole filled)."""
     rng = np.random.default_rng(0)
     A, B = make_object("rack", rack), make_object("mug", mug)
-    for role in list(world.objects):
-        world.remove(role)
-    T_A = world.place_upright("A", A, rng, xy=A_XY)
-    world.remove("A")
-    world.add_object("A", A, T_A, fixed=True)
+    T_A = _fixed_A(world, A, rng)
     world.add_object("B", B, final_pose_B("mug_on_rack", A, T_A, B, rng))
     ok, reason, checks = judge(world, "mug_on_rack")
     assert ok, (reason, checks)
@@ -69,11 +71,7 @@ def test_a_mug_fallen_onto_the_rack_base_is_not_hanging(world):
     rng = np.random.default_rng(0)
     A = make_object("rack", SPLITS["test"][0])
     B = make_object("mug", SPLITS["test"][1])
-    for role in list(world.objects):
-        world.remove(role)
-    T_A = world.place_upright("A", A, rng, xy=A_XY)
-    world.remove("A")
-    world.add_object("A", A, T_A, fixed=True)
+    _fixed_A(world, A, rng)
     T_B = world.place_upright("B", B, rng, xy=A_XY + np.array([0.06, 0.0]))
     T_B[2, 3] += 0.03  # dropped from above the base's rim, it lands half on the base
     world.set_pose("B", T_B)
