@@ -69,14 +69,6 @@ def _record(path: Path, task: str, trial: int, clouds: dict[str, np.ndarray], re
     rec.close()
 
 
-def _fixed_upright(world: World, A: ObjectInstance, rng: np.random.Generator, xy: np.ndarray) -> np.ndarray:
-    """A standing upright on the table at xy, held fixed (as a real A on a table is)."""
-    T_A = world.place_upright("A", A, rng, xy=xy)
-    world.remove("A")
-    world.add_object("A", A, T_A, fixed=True)
-    return T_A
-
-
 def run_trials(
     task: str,
     setting: str,
@@ -107,7 +99,7 @@ def run_trials(
             for role in list(world.objects):
                 world.remove(role)
             if setting == "upright":
-                T_A = _fixed_upright(world, A, rng, np.array([0.55, 0.18]) + rng.uniform(-0.03, 0.03, 2))
+                T_A = world.place_upright("A", A, rng, xy=np.array([0.55, 0.18]) + rng.uniform(-0.03, 0.03, 2), fixed=True)
                 T_start = world.place_upright("B", B, rng, xy=np.array([0.55, -0.18]) + rng.uniform(-0.03, 0.03, 2))
             else:
                 T_A = world.place_arbitrary("A", A, rng, centre=np.array([0.55, 0.18, 0.85]))
@@ -126,7 +118,7 @@ def run_trials(
                 # success is a property of the pair's relative pose: judge it with A set upright
                 # on the table and B carried along (gravity would drag any pair off a tilted A)
                 world.remove("A")
-                T_up = _fixed_upright(world, A, rng, np.array([0.55, 0.18]))
+                T_up = world.place_upright("A", A, rng, xy=np.array([0.55, 0.18]), fixed=True)
                 T_B = T_up @ np.linalg.inv(T_A) @ T_B
                 T_A = T_up
             world.add_object("B", B, T_B)

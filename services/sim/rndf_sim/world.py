@@ -201,16 +201,27 @@ class World:
     # --- placements ---------------------------------------------------------------------------
 
     def place_upright(
-        self, role: str, obj: ObjectInstance, rng: np.random.Generator, xy: np.ndarray | None = None, settle_s: float = 1.0
+        self,
+        role: str,
+        obj: ObjectInstance,
+        rng: np.random.Generator,
+        xy: np.ndarray | None = None,
+        settle_s: float = 1.0,
+        fixed: bool = False,
     ) -> np.ndarray:
-        """Stable pose on the table: upright, random yaw, position near `xy` (or random)."""
+        """Stable pose on the table: upright, random yaw, position near `xy` (or random); with
+        `fixed`, held where it settled (as a real A on a table is, and as the judge holds A)."""
         T = np.eye(4)
         T[:3, :3] = Rotation.from_euler("z", rng.uniform(0, 2 * np.pi)).as_matrix()
         xy = WORKSPACE_CENTRE[:2] + rng.uniform(-0.12, 0.12, 2) if xy is None else xy
         T[:3, 3] = [xy[0], xy[1], TABLE_HEIGHT + 0.002]
         self.add_object(role, obj, T)
         self.step(settle_s)
-        return self.pose(role)
+        settled = self.pose(role)
+        if fixed:
+            self.remove(role)
+            self.add_object(role, obj, settled, fixed=True)
+        return settled
 
     def place_arbitrary(self, role: str, obj: ObjectInstance, rng: np.random.Generator, centre: np.ndarray | None = None) -> np.ndarray:
         """Uniform SO(3) orientation, held fixed in the air within the cameras' view."""

@@ -32,10 +32,7 @@ def _fixed_A(world: World, A, rng: np.random.Generator) -> np.ndarray:
     """An empty world but for A, upright at A_XY and held fixed (as the eval holds it)."""
     for role in list(world.objects):
         world.remove(role)
-    T_A = world.place_upright("A", A, rng, xy=A_XY)
-    world.remove("A")
-    world.add_object("A", A, T_A, fixed=True)
-    return T_A
+    return world.place_upright("A", A, rng, xy=A_XY, fixed=True)
 
 
 @pytest.mark.parametrize("task", sorted(RELATIONS))
