@@ -34,8 +34,7 @@ class SimCore:
         if not req.objects:
             raise InvalidArgument("objects: at least one object is needed")
         with self._lock:
-            for role in list(self.world.objects):
-                self.world.remove(role)
+            self.world.clear()
             if self.world.robot is not None:
                 self.world.reset_robot(HOME, 0.08)
             for role, spec in req.objects.items():

@@ -40,8 +40,7 @@ def make_demos(task: str, count: int, out_dir: Path, seed: int = 0, max_tries: i
                 break
             A = make_object(rel.category_A, int(rng.choice(SPLITS["train"])))
             B = make_object(rel.category_B, int(rng.choice(SPLITS["train"])))
-            for role in list(world.objects):
-                world.remove(role)
+            world.clear()
             T_A = world.place_upright("A", A, rng, xy=A_XY + rng.uniform(-0.03, 0.03, 2), fixed=True)
             world.add_object("B", B, final_pose_B(task, A, T_A, B, rng))
             ok, _, _ = judge(world, task)

@@ -96,8 +96,7 @@ def run_trials(
                 objects[c][k % len(objects[c])] if objects and c in objects else make_object(c, int(rng.choice(SPLITS["test"])))
                 for c in (rel.category_A, rel.category_B)
             )
-            for role in list(world.objects):
-                world.remove(role)
+            world.clear()
             if setting == "upright":
                 T_A = world.place_upright("A", A, rng, xy=np.array([0.55, 0.18]) + rng.uniform(-0.03, 0.03, 2), fixed=True)
                 T_start = world.place_upright("B", B, rng, xy=np.array([0.55, -0.18]) + rng.uniform(-0.03, 0.03, 2))

@@ -27,8 +27,7 @@ def grasp_trials(categories: list[str], trials: int, seed: int = 0) -> dict:
         for k in tqdm(range(trials * len(categories)), desc="grasp trials"):
             category = categories[k % len(categories)]
             rng = np.random.default_rng([seed, k])
-            for role in list(world.objects):
-                world.remove(role)
+            world.clear()
             world.reset_robot(HOME, 0.08)
             obj = make_object(category, int(rng.choice(SPLITS["test"])))
             T0 = world.place_upright("B", obj, rng, xy=np.array([0.5, -0.15]) + rng.uniform(-0.05, 0.05, 2))

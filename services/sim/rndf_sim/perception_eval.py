@@ -26,8 +26,7 @@ def perception_trials(trials: int, seed: int = 0) -> dict:
             for k in range(trials):
                 rng = np.random.default_rng([seed, k])
                 rel = list(RELATIONS.values())[k % len(RELATIONS)]
-                for role in list(world.objects):
-                    world.remove(role)
+                world.clear()
                 for role, cat, y in (("A", rel.category_A, 0.18), ("B", rel.category_B, -0.18)):
                     world.place_upright(
                         role, make_object(cat, int(rng.choice(SPLITS["test"]))), rng, xy=np.array([0.55, y]) + rng.uniform(-0.03, 0.03, 2)

@@ -176,6 +176,11 @@ class World:
     def remove(self, role: str) -> None:
         pb.removeBody(self.objects.pop(role), physicsClientId=self.client)
 
+    def clear(self) -> None:
+        """Every object removed (the table and the robot stay)."""
+        for role in list(self.objects):
+            self.remove(role)
+
     def pose(self, role: str) -> np.ndarray:
         """T_world_obj of the object's canonical frame (not PyBullet's inertial frame)."""
         pos, quat = pb.getBasePositionAndOrientation(self.objects[role], physicsClientId=self.client)

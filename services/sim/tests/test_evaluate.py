@@ -30,8 +30,7 @@ def world():
 
 def _fixed_A(world: World, A, rng: np.random.Generator) -> np.ndarray:
     """An empty world but for A, upright at A_XY and held fixed (as the eval holds it)."""
-    for role in list(world.objects):
-        world.remove(role)
+    world.clear()
     return world.place_upright("A", A, rng, xy=A_XY, fixed=True)
 
 

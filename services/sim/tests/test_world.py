@@ -96,8 +96,7 @@ def test_a_grasped_bottle_stays_where_the_hand_closed_on_it(world):
     from rndf_sim.demo import pick_request
     from rndf_sim.world import HOME
 
-    for role in list(world.objects):
-        world.remove(role)
+    world.clear()
     world.reset_robot(HOME, 0.08)
     T0 = world.place_upright("B", make_object("bottle", 1004), np.random.default_rng(0), xy=np.array([0.5, -0.15]))
     G = GraspCore().propose(GraspRequest(world.object_cloud("B", world.capture(4)), count=3)).grasps[0].pose.matrix
