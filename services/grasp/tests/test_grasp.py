@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rndf_grasp.config import GraspConfig
-from rndf_grasp.core import FINGER_HALF, PALM_HALF, GraspCore
+from rndf_grasp.core import FINGER_HALF, PALM_HALF, GraspCore, _in_box
 from rndf_protocol import InvalidArgument, NotFound
 from rndf_protocol.messages import GraspRequest, Pose
 from rndf_sim.objects import make_object
@@ -64,9 +64,7 @@ def test_obstacles_exclude_grasps_that_would_hit_them(clouds):
 
 
 def _palm_meets(T: np.ndarray, points: np.ndarray) -> bool:
-    local = (points - T[:3, 3]) @ T[:3, :3]
-    centre = np.array([0.0, 0.0, -GraspConfig().finger_depth - PALM_HALF[2]])
-    return bool(np.any(np.all(np.abs(local - centre) < PALM_HALF, axis=1)))
+    return _in_box(points, T, np.array([0.0, 0.0, -GraspConfig().finger_depth - PALM_HALF[2]]), PALM_HALF)
 
 
 def test_places_exclude_grasps_whose_hand_would_hit_a_there(clouds):
