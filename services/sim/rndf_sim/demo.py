@@ -113,10 +113,11 @@ def _offset(T: np.ndarray, world: np.ndarray) -> Pose:
     return Pose(out)
 
 
-def _peg_axis(A: np.ndarray, B_placed: np.ndarray) -> np.ndarray | None:
-    """The direction, pointing away from A's middle, of the thin part of A that B is placed on
-    (a peg through a mug's handle): the main axis of A's points within 3 cm of A's ten points
-    nearest B, or None when B is not that near or those points are not elongated (no peg)."""
+def _peg_line(A: np.ndarray, B_placed: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The thin part of A that B is placed on (a peg through a mug's handle), as a point on its
+    axis beside B and the axis's direction, pointing away from A's middle: the main axis of A's
+    points within 3 cm of A's ten points nearest B; None when B is not that near or those
+    points are not elongated (no peg)."""
     from scipy.spatial import cKDTree
 
     gap, _ = cKDTree(B_placed).query(A)
@@ -127,13 +128,15 @@ def _peg_axis(A: np.ndarray, B_placed: np.ndarray) -> np.ndarray | None:
     local = A[np.linalg.norm(A - centre, axis=1) < 0.03]
     if len(local) < 8:
         return None
-    values, vectors = np.linalg.eigh(np.cov((local - local.mean(0)).T))
+    middle = local.mean(0)
+    values, vectors = np.linalg.eigh(np.cov((local - middle).T))
     if values[2] < 4.0 * values[1]:
         return None
     axis = vectors[:, 2]
     outward = centre - A.mean(0)
     outward[2] = 0.0
-    return axis if axis @ outward >= 0 else -axis
+    axis = axis if axis @ outward >= 0 else -axis
+    return middle + ((centre - middle) @ axis) * axis, axis
 
 
 def clear_approach(A: np.ndarray, B_placed: np.ndarray, clearance: float = 0.006) -> np.ndarray:
@@ -150,8 +153,8 @@ def clear_approach(A: np.ndarray, B_placed: np.ndarray, clearance: float = 0.006
     outward[2] = 0.0
     outward /= max(np.linalg.norm(outward), 1e-9)
     up = np.array([0.0, 0.0, 1.0])
-    peg = _peg_axis(A, B_placed)
-    for d in (up, *([] if peg is None else [peg]), outward, outward + 0.3 * up):
+    peg = _peg_line(A, B_placed)
+    for d in (up, *([] if peg is None else [peg[1]]), outward, outward + 0.3 * up):
         d = d / np.linalg.norm(d)
         path = [B_placed + s * d for s in np.linspace(0.015, APPROACH_M, 7)]
         if all(tree.query(P, distance_upper_bound=clearance)[0].min() == np.inf for P in path):
@@ -170,17 +173,38 @@ def _levelled(T_B: np.ndarray, pivot: np.ndarray) -> np.ndarray:
     return tilt_out @ T_B
 
 
-def place_options(task: str, solution: Solution, cloud_B: np.ndarray) -> list[np.ndarray]:
+def _mirrored_on_peg(T_B: np.ndarray, clouds: dict[str, np.ndarray]) -> np.ndarray | None:
+    """T_B turned half round the axis across A's peg (perpendicular to it, in the vertical
+    plane) through the point of the peg B hangs at: the handle stays on the peg and the body
+    below it, the mug's opening faces the other way. The demos hang mugs one way round, so for
+    half the racks' turns the hand holding the rim must reach in from the far side; the other
+    way round it comes from the arm's side (ideal hangs judged: 20/20 either way). None when B
+    is on no peg."""
+    peg = _peg_line(clouds["A"], transform_points(T_B, clouds["B"]))
+    if peg is None:
+        return None
+    point, axis = peg
+    across = np.array([0.0, 0.0, 1.0]) - axis[2] * axis
+    if np.linalg.norm(across) < 1e-6:  # a vertical peg: no "across" in the vertical plane
+        return None
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_rotvec(np.pi * across / np.linalg.norm(across)).as_matrix()
+    turn[:3, 3] = point - turn[:3, :3] @ point
+    return turn @ T_B
+
+
+def place_options(task: str, solution: Solution, clouds: dict[str, np.ndarray]) -> list[np.ndarray]:
     """The solution's T_B, then the same relation turned about the vertical through its task
-    frame's origin (x_AB on this A) by the task's symmetric turns. B stands upright on the table
-    here, so for a task whose B must end upright the solution is levelled first, about that
-    origin (or B's placed centre): its tilt is the solver's error (in 20 scenes of bottles it
-    reached 27-61 deg in 3, which then failed; levelled, all 20 held when set in place)."""
+    frame's origin (x_AB on this A) by the task's symmetric turns, or, for a hang, mirrored on
+    its peg (`Relation.mirror_on_peg`). B stands upright on the table here, so for a task whose
+    B must end upright the solution is levelled first, about that origin (or B's placed
+    centre): its tilt is the solver's error (in 20 scenes of bottles it reached 27-61 deg in 3,
+    which then failed; levelled, all 20 held when set in place)."""
     T_B = solution.T_B.matrix
     rel = relation(task)
     centre = solution.frame.matrix[:3, 3] if solution.frame is not None else None
     if rel.needs_upright:
-        T_B = _levelled(T_B, centre if centre is not None else transform_points(T_B, cloud_B).mean(0))
+        T_B = _levelled(T_B, centre if centre is not None else transform_points(T_B, clouds["B"]).mean(0))
     options = [T_B]
     if centre is not None:
         for deg in rel.place_turns_deg:
@@ -188,6 +212,8 @@ def place_options(task: str, solution: Solution, cloud_B: np.ndarray) -> list[np
             turn[:3, :3] = Rotation.from_euler("z", deg, degrees=True).as_matrix()
             turn[:3, 3] = centre - turn[:3, :3] @ centre
             options.append(turn @ T_B)
+    if rel.mirror_on_peg and (mirrored := _mirrored_on_peg(T_B, clouds)) is not None:
+        options.append(mirrored)
     return options
 
 
@@ -292,7 +318,7 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording:
             recording.pose("T_B", solved.T_B.matrix)
         # every returned solution's places, the best one's first: where the arm cannot reach
         # the best hang, a runner-up (another peg, or the same one otherwise turned) may do
-        places = [T for solution in solved.solutions for T in place_options(task, solution, seg.clouds["B"])]
+        places = [T for solution in solved.solutions for T in place_options(task, solution, seg.clouds)]
         grasps = ep.run(
             "grasp",
             lambda: call(

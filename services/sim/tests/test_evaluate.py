@@ -11,7 +11,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from rndf_protocol import InvalidArgument
-from rndf_protocol.messages import Demo, Pose, SolveReply, SolveRequest
+from rndf_protocol.messages import Demo, Pose, SolveReply, SolveRequest, transform_points
 from rndf_sim.demos import A_XY, B_XY
 from rndf_sim.evaluate import run_trials, with_keypoint_noise
 from rndf_sim.objects import SPLITS, load_mesh_directory, make_object
@@ -155,16 +155,49 @@ def test_place_options_turn_the_relation_about_the_vertical_through_its_frame():
     T_B, frame = np.eye(4), np.eye(4)
     T_B[:3, 3] = [0.1, 0.0, 0.0]
     frame[:3, 3] = [0.5, 0.2, 0.8]
-    cloud_B = np.random.default_rng(0).normal(size=(50, 3))
-    placed = place_options("bowl_on_mug", Solution(Pose(T_B), 0.0, Pose(frame)), cloud_B)
+    clouds = {"A": np.full((20, 3), 5.0), "B": np.random.default_rng(0).normal(size=(50, 3))}  # A far from B: no peg
+    placed = place_options("bowl_on_mug", Solution(Pose(T_B), 0.0, Pose(frame)), clouds)
     assert len(placed) == 4 and np.allclose(placed[0], T_B)
     turn = placed[2] @ np.linalg.inv(T_B)  # the half turn, applied after the solution, in the world
     point = np.array([0.5, 0.2, 0.9])  # on the vertical through the frame: stays put under the turn
     np.testing.assert_allclose(turn[:3, :3] @ point + turn[:3, 3], point)
     np.testing.assert_allclose(placed[2][:3, :3], np.diag([-1.0, -1.0, 1.0]), atol=1e-12)
-    assert len(place_options("bowl_on_mug", Solution(Pose(T_B), 0.0), cloud_B)) == 1, "no frame, no turn"
-    # a mug on a rising peg turned about the vertical meets the peg crosswise: no turn for hanging
-    assert len(place_options("mug_on_rack", Solution(Pose(T_B), 0.0, Pose(frame)), cloud_B)) == 1
+    assert len(place_options("bowl_on_mug", Solution(Pose(T_B), 0.0), clouds)) == 1, "no frame, no turn"
+    # a mug on a rising peg turned about the vertical meets the peg crosswise: no turn for
+    # hanging, and no mirror on a peg where B is on none
+    assert len(place_options("mug_on_rack", Solution(Pose(T_B), 0.0, Pose(frame)), clouds)) == 1
+
+
+def test_a_hung_mug_is_also_offered_mirrored_on_its_peg():
+    """The handle stays around the rising peg, the body below it, the opening to the other side."""
+    from rndf_protocol.messages import Solution
+    from rndf_sim.demo import place_options
+
+    t = np.linspace(0, 1, 80)[:, None]
+    rise = np.array([np.cos(np.deg2rad(30)), 0.0, np.sin(np.deg2rad(30))])
+    post = t * [0.0, 0.0, 0.3]
+    peg = [0.0, 0.0, 0.15] + 0.12 * t * rise
+    across = np.cross(rise, [0.0, 1.0, 0.0])  # perpendicular to the peg, in the vertical plane
+    angle = np.linspace(0, 2 * np.pi, 40)[:, None]
+    on_peg = np.array([0.0, 0.0, 0.15]) + 0.08 * rise
+    handle = on_peg + 0.02 * (np.cos(angle) * [0.0, 1.0, 0.0] + np.sin(angle) * across)
+    opening = on_peg - 0.06 * across + [0.0, 0.05, 0.0]  # below the peg, to its +y side
+    cloud_B = np.concatenate([handle, opening + np.random.default_rng(0).normal(0, 0.01, (60, 3))])
+    frame = np.eye(4)
+    frame[:3, 3] = on_peg
+    places = place_options("mug_on_rack", Solution(Pose(np.eye(4)), 0.0, Pose(frame)), {"A": np.concatenate([post, peg]), "B": cloud_B})
+    assert len(places) == 2
+    np.testing.assert_allclose(places[0], np.eye(4))
+    mirrored = transform_points(places[1], cloud_B)
+
+    def from_peg_axis(points):
+        v = points - [0.0, 0.0, 0.15]
+        return np.linalg.norm(v - (v @ rise)[:, None] * rise, axis=1)
+
+    np.testing.assert_allclose(from_peg_axis(mirrored[:40]), 0.02, atol=2e-3)  # still around the peg
+    body = mirrored[40:].mean(0)
+    assert (body - on_peg) @ across < -0.04, "the body still hangs below the peg"
+    assert body[1] < -0.03, "the opening now faces the other side"
 
 
 def test_a_tilted_solution_for_an_upright_task_is_levelled_about_its_frame():
@@ -177,13 +210,13 @@ def test_a_tilted_solution_for_an_upright_task_is_levelled_about_its_frame():
     T_B = np.eye(4)
     T_B[:3, :3] = (tilt * yaw).as_matrix()
     T_B[:3, 3] = frame[:3, 3] - T_B[:3, :3] @ np.array([0.52, 0.18, 0.66])  # (0.52, 0.18, 0.66) goes to the frame
-    cloud_B = np.random.default_rng(0).normal(size=(50, 3))
-    level = place_options("bottle_in_container", Solution(Pose(T_B), 0.0, Pose(frame)), cloud_B)[0]
+    clouds = {"A": np.full((20, 3), 5.0), "B": np.random.default_rng(0).normal(size=(50, 3))}
+    level = place_options("bottle_in_container", Solution(Pose(T_B), 0.0, Pose(frame)), clouds)[0]
     np.testing.assert_allclose(level[:3, 2], [0.0, 0.0, 1.0], atol=1e-9)  # upright stays upright
     np.testing.assert_allclose(level[:3, :3] @ [0.52, 0.18, 0.66] + level[:3, 3], frame[:3, 3], atol=1e-9)
     # the least correction: the turn about the vertical is the solution's own
     assert abs(np.degrees(np.arctan2(level[1, 0], level[0, 0])) - 40.0) < 8.0
-    hanging = place_options("mug_on_rack", Solution(Pose(T_B), 0.0, Pose(frame)), cloud_B)[0]
+    hanging = place_options("mug_on_rack", Solution(Pose(T_B), 0.0, Pose(frame)), clouds)[0]
     np.testing.assert_allclose(hanging, T_B)  # a hung mug is tilted on purpose
 
 
