@@ -196,7 +196,7 @@ def _mirrored_on_peg(T_B: np.ndarray, clouds: dict[str, np.ndarray]) -> np.ndarr
 def place_options(task: str, solution: Solution, clouds: dict[str, np.ndarray]) -> list[np.ndarray]:
     """The solution's T_B, then the same relation turned about the vertical through its task
     frame's origin (x_AB on this A) by the task's symmetric turns, or, for a hang, mirrored on
-    its peg (`Relation.mirror_on_peg`). B stands upright on the table here, so for a task whose
+    its peg (`Relation.hangs_on_peg`). B stands upright on the table here, so for a task whose
     B must end upright the solution is levelled first, about that origin (or B's placed
     centre): its tilt is the solver's error (in 20 scenes of bottles it reached 27-61 deg in 3,
     which then failed; levelled, all 20 held when set in place)."""
@@ -212,7 +212,7 @@ def place_options(task: str, solution: Solution, clouds: dict[str, np.ndarray]) 
             turn[:3, :3] = Rotation.from_euler("z", deg, degrees=True).as_matrix()
             turn[:3, 3] = centre - turn[:3, :3] @ centre
             options.append(turn @ T_B)
-    if rel.mirror_on_peg and (mirrored := _mirrored_on_peg(T_B, clouds)) is not None:
+    if rel.hangs_on_peg and (mirrored := _mirrored_on_peg(T_B, clouds)) is not None:
         options.append(mirrored)
     return options
 
@@ -241,7 +241,7 @@ def pick_request(start: np.ndarray, G: np.ndarray, obstacles: np.ndarray | None 
 
 
 def plan_pick_and_place(
-    session, start: np.ndarray, grasps: list, places: list[np.ndarray], clouds: dict, timeout: float
+    session, start: np.ndarray, grasps: list, places: list[np.ndarray], clouds: dict, timeout: float, hangs: bool = False
 ) -> tuple[PlanReply, PlanReply, np.ndarray]:
     """Pick: above the grasp, straight down the approach, close, lift. Place: the carried object
     to its pre-place pose (backed off along `clear_approach`), straight in, open, straight back
@@ -264,12 +264,17 @@ def plan_pick_and_place(
             stage = "place"
             carried = (clouds["B"] - G[:3, 3]) @ G[:3, :3]
             pre_place = _offset(place, approach * APPROACH_M)
+            # after the release the open hand goes back to the pre-place, but from a hang it backs
+            # out of the grasp along its own axis: back along the peg it dragged the rim along
+            # with the fingers round it (for a bottle held from the side, backing out along the
+            # hand knocked one of 20 over: in-process 16 against 17/20)
+            backed_out = _offset(place, -place[:3, 2] * APPROACH_M) if hangs else pre_place
             place_plan = call(
                 session,
                 keys.verb("planner", "plan"),
                 PlanRequest(
                     pick.trajectory.positions[-1],
-                    [pre_place, Pose(place), Pose(place), pre_place],
+                    [pre_place, Pose(place), Pose(place), backed_out],
                     clouds["A"],
                     [False, True, True, True],
                     [0.0, 0.0, 0.08, 0.08],
@@ -330,7 +335,10 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording:
             ),
         )
         state = call(session, keys.verb("sim", "robot_state"), RobotStateRequest(), RobotStateReply, timeout)
-        pick, place, T_B = ep.run("plan", lambda: plan_pick_and_place(session, state.positions, grasps.grasps, places, seg.clouds, timeout))
+        hangs = relation(task).hangs_on_peg
+        pick, place, T_B = ep.run(
+            "plan", lambda: plan_pick_and_place(session, state.positions, grasps.grasps, places, seg.clouds, timeout, hangs)
+        )
         ep.T_B = T_B.tolist()
         if recording is not None:
             for k, g in enumerate(grasps.grasps[:5]):

@@ -18,13 +18,14 @@ class Relation:
     # bottle any way round; none for a mug hung on a peg, which rises 15-40 deg, so the turned
     # mug's handle meets it crosswise (judged in place: 0 of 5 turned hangs held)
     place_turns_deg: tuple[float, ...] = ()
-    # B hangs by a part symmetric across A's peg (a handle), so it may hang either way round:
-    # mirrored on the peg (half a turn across it), the mug's opening faces the other side
-    mirror_on_peg: bool = False
+    # B hangs on A's peg by a part symmetric across it (a handle): it may hang either way round
+    # (mirrored on the peg, half a turn across it: the mug's opening faces the other side), and
+    # the hand backs out of it along its own axis after the release
+    hangs_on_peg: bool = False
 
 
 RELATIONS = {
-    "mug_on_rack": Relation("mug_on_rack", "rack", "mug", "peg0_mid", "handle_centre", False, mirror_on_peg=True),
+    "mug_on_rack": Relation("mug_on_rack", "rack", "mug", "peg0_mid", "handle_centre", False, hangs_on_peg=True),
     "bowl_on_mug": Relation("bowl_on_mug", "mug", "bowl", "rim_centre", "base_centre", True, (90.0, 180.0, 270.0)),
     "bottle_in_container": Relation(
         "bottle_in_container", "container", "bottle", "floor_centre", "base_centre", True, (90.0, 180.0, 270.0)

@@ -235,3 +235,30 @@ def test_awkward_hand_poses_are_tried_last():
     toward_base, down, outward = grasp([-1, 0, 0]), grasp([0, 0, -1]), grasp([1, 0, 0])
     order = by_place_approach([toward_base, down, outward], [np.eye(4)])
     assert [g for _, g in order] == [down, outward, toward_base]
+
+
+def test_the_open_hand_backs_out_of_a_hang_along_its_own_axis(monkeypatch):
+    """Not back along the place approach: that drags a hung mug's rim along with the fingers.
+    Anything else goes back to its pre-place pose."""
+    import rndf_sim.demo as demo
+    from rndf_protocol.messages import Grasp, PlanReply, Trajectory
+
+    requests = []
+
+    def planned(session, key, request, reply_type, timeout):
+        requests.append(request)
+        return PlanReply(Trajectory(np.zeros(1), np.zeros((1, 7)), np.zeros(1)), {})
+
+    monkeypatch.setattr(demo, "call", planned)
+    G = np.eye(4)
+    G[:3, :3] = Rotation.from_euler("x", -90, degrees=True).as_matrix()  # the hand's axis along +y
+    G[:3, 3] = [0.5, 0.0, 0.8]
+    clouds = {"A": np.full((20, 3), 5.0), "B": np.random.default_rng(0).normal(0.5, 0.02, (50, 3))}
+    for hangs in (True, False):
+        requests.clear()
+        demo.plan_pick_and_place(None, np.zeros(7), [Grasp(Pose(G), 0.04, 1.0)], [np.eye(4)], clouds, 1.0, hangs)
+        pre_place, at_place, _, after = (pose.matrix for pose in requests[1].waypoints)
+        np.testing.assert_allclose(pre_place[:3, 3] - at_place[:3, 3], [0.0, 0.0, demo.APPROACH_M], atol=1e-12)  # in from above
+        out = [0.0, -demo.APPROACH_M, 0.0] if hangs else [0.0, 0.0, demo.APPROACH_M]  # along the hand's -z, or back up
+        np.testing.assert_allclose(after[:3, 3] - at_place[:3, 3], out, atol=1e-12)
+        assert requests[1].gripper[-2:] == [0.08, 0.08], "open before backing out"
