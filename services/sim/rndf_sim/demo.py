@@ -139,13 +139,16 @@ def _peg_line(A: np.ndarray, B_placed: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return middle + ((centre - middle) @ axis) * axis, axis
 
 
-def clear_approach(A: np.ndarray, B_placed: np.ndarray, clearance: float = 0.006) -> np.ndarray:
+def clear_approach(A: np.ndarray, B_placed: np.ndarray, hangs: bool = False, clearance: float = 0.006) -> np.ndarray:
     """Unit direction to back B away from its place pose along which it stays clear of A: straight
     up for an object set down on A, outward along the peg for a mug hung on a rack (its handle
     is around the peg, so lifting it would catch; pegs rise 15-40 deg, so a horizontal path
-    catches too). Candidates: up, along the peg B is on (when there is one), outward from A's
-    centre horizontally, tilted up a little; the first whose straight path keeps B's points
-    `clearance` from A's is used (up when none does)."""
+    catches too). Candidates: up, along the peg B is on (first, for a relation that `hangs` B on
+    a peg: the inside of a handle's hole, which meets the peg when the mug is lifted, faces the
+    peg and is hardly seen, so the clouds said lifting was clear), outward from A's centre
+    horizontally, tilted up a little; the first along whose straight path no point of B comes
+    nearer A than `clearance` (or than it is at the place, less the clouds' 3 mm point spacing:
+    a handle resting on its peg slides along it in contact) is used (up when none does)."""
     from scipy.spatial import cKDTree
 
     tree = cKDTree(A)
@@ -154,10 +157,12 @@ def clear_approach(A: np.ndarray, B_placed: np.ndarray, clearance: float = 0.006
     outward /= max(np.linalg.norm(outward), 1e-9)
     up = np.array([0.0, 0.0, 1.0])
     peg = _peg_line(A, B_placed)
-    for d in (up, *([] if peg is None else [peg[1]]), outward, outward + 0.3 * up):
+    along = [] if peg is None else [peg[1]]
+    allowed = np.minimum(clearance, tree.query(B_placed)[0] - 0.003)
+    for d in (*along, up, outward, outward + 0.3 * up) if hangs else (up, *along, outward, outward + 0.3 * up):
         d = d / np.linalg.norm(d)
         path = [B_placed + s * d for s in np.linspace(0.015, APPROACH_M, 7)]
-        if all(tree.query(P, distance_upper_bound=clearance)[0].min() == np.inf for P in path):
+        if all(np.all(tree.query(P)[0] >= allowed) for P in path):
             return d
     return up
 
@@ -246,7 +251,7 @@ def plan_pick_and_place(
     """Pick: above the grasp, straight down the approach, close, lift. Place: the carried object
     to its pre-place pose (backed off along `clear_approach`), straight in, open, straight back
     out. The first (place, grasp) pair of `by_place_approach` whose whole motion plans is used."""
-    approaches = [clear_approach(clouds["A"], transform_points(T_B, clouds["B"])) for T_B in places]
+    approaches = [clear_approach(clouds["A"], transform_points(T_B, clouds["B"]), hangs) for T_B in places]
     errors = []
     for k, g in by_place_approach(grasps, places):
         T_B, approach = places[k], approaches[k]

@@ -136,6 +136,22 @@ def test_place_approach_follows_a_rising_peg():
     assert direction @ rise > 0.95, direction
 
 
+def test_a_ring_resting_on_its_peg_backs_off_along_it_though_its_inside_is_unseen():
+    """A handle hangs in contact with its peg, and the part of it that would catch the peg when
+    lifted faces the peg, unseen: lifting looks clear in the clouds, so a hang backs off along
+    the peg first, sliding along it in contact."""
+    from rndf_sim.demo import clear_approach
+
+    t = np.linspace(0, 1, 60)
+    post = np.stack([np.zeros_like(t), np.zeros_like(t), 0.3 * t], 1)
+    peg = np.stack([0.12 * t, np.zeros_like(t), np.full_like(t, 0.2)], 1)
+    angle = np.linspace(0.1, np.pi - 0.1, 20)  # the upper half, its top on the peg
+    seen = np.stack([np.full_like(angle, 0.08), 0.02 * np.cos(angle), 0.182 + 0.02 * np.sin(angle)], 1)
+    A = np.concatenate([post, peg])
+    np.testing.assert_allclose(clear_approach(A, seen), [0, 0, 1])
+    assert clear_approach(A, seen, hangs=True)[0] > 0.9
+
+
 def test_keypoint_noise_moves_only_the_labelled_point_by_its_fraction_of_A():
     rng = np.random.default_rng(0)
     cloud_A = rng.uniform(0, [0.1, 0.2, 0.3], (400, 3))  # largest extent ~0.3 m
