@@ -19,8 +19,9 @@ class Relation:
     # mug's handle meets it crosswise (judged in place: 0 of 5 turned hangs held)
     place_turns_deg: tuple[float, ...] = ()
     # B hangs on A's peg by a part symmetric across it (a handle): it may hang either way round
-    # (mirrored on the peg, half a turn across it: the mug's opening faces the other side), and
-    # the hand backs out of it along its own axis after the release
+    # (mirrored on the peg, half a turn across it: the mug's opening faces the other side); it
+    # is backed off along the peg before anything else, and the hand backs out of it along its
+    # own axis after the release
     hangs_on_peg: bool = False
 
 
