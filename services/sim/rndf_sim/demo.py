@@ -105,6 +105,7 @@ def scene(task: str, seed: int) -> ResetRequest:
 APPROACH_M = 0.10  # pre-grasp / pre-place offset, then a straight final approach
 LIFT_M = 0.15
 GRASPS_TRIED = 30
+CLOUD_SPACING_M = 0.003  # perception's default voxel: how far apart neighbouring cloud points lie
 
 
 def _offset(T: np.ndarray, world: np.ndarray) -> Pose:
@@ -158,8 +159,9 @@ def clear_approach(A: np.ndarray, B_placed: np.ndarray, hangs: bool = False, cle
     up = np.array([0.0, 0.0, 1.0])
     peg = _peg_line(A, B_placed)
     along = [] if peg is None else [peg[1]]
-    allowed = np.minimum(clearance, tree.query(B_placed)[0] - 0.003)
-    for d in (*along, up, outward, outward + 0.3 * up) if hangs else (up, *along, outward, outward + 0.3 * up):
+    first = [*along, up] if hangs else [up, *along]
+    allowed = np.minimum(clearance, tree.query(B_placed)[0] - CLOUD_SPACING_M)
+    for d in (*first, outward, outward + 0.3 * up):
         d = d / np.linalg.norm(d)
         path = [B_placed + s * d for s in np.linspace(0.015, APPROACH_M, 7)]
         if all(np.all(tree.query(P)[0] >= allowed) for P in path):

@@ -107,32 +107,35 @@ def test_trials_report_every_outcome_with_its_reason(tmp_path):
         run_trials("bowl_on_mug", "sideways", 1, 0, _identity)
 
 
+def _post_and_peg(rise_deg: float, root_z: float) -> tuple[np.ndarray, np.ndarray]:
+    """A rack's cloud: a 30 cm post at the origin and a 12 cm peg from it along +x, rising by
+    `rise_deg`, its root at `root_z`; and the peg's unit direction."""
+    t = np.linspace(0, 1, 80)[:, None]
+    rise = np.array([np.cos(np.deg2rad(rise_deg)), 0.0, np.sin(np.deg2rad(rise_deg))])
+    return np.concatenate([t * [0.0, 0.0, 0.3], [0.0, 0.0, root_z] + 0.12 * t * rise]), rise
+
+
 def test_place_approach_backs_off_along_the_peg_for_a_hung_ring():
     from rndf_sim.demo import clear_approach
 
-    t = np.linspace(0, 1, 60)
-    post = np.stack([np.zeros_like(t), np.zeros_like(t), 0.3 * t], 1)
-    peg = np.stack([0.12 * t, np.zeros_like(t), np.full_like(t, 0.2)], 1)  # along +x from the post
+    A, _ = _post_and_peg(0.0, 0.2)  # a level peg along +x from the post
     angle = np.linspace(0, 2 * np.pi, 40)
     ring = np.stack([np.full_like(angle, 0.08), 0.02 * np.cos(angle), 0.2 + 0.02 * np.sin(angle)], 1)  # around the peg
-    direction = clear_approach(np.concatenate([post, peg]), ring)
+    direction = clear_approach(A, ring)
     assert direction[0] > 0.9, direction
     resting = ring + [0.0, 0.0, 0.2]  # well above everything: lifting is clear
-    np.testing.assert_allclose(clear_approach(np.concatenate([post, peg]), resting), [0, 0, 1])
+    np.testing.assert_allclose(clear_approach(A, resting), [0, 0, 1])
 
 
 def test_place_approach_follows_a_rising_peg():
     """A peg rising at 35 deg: backing off horizontally would catch the handle on it."""
     from rndf_sim.demo import clear_approach
 
-    t = np.linspace(0, 1, 80)[:, None]
-    rise = np.array([np.cos(np.deg2rad(35)), 0.0, np.sin(np.deg2rad(35))])
-    post = t * [0.0, 0.0, 0.3]
-    peg = [0.0, 0.0, 0.15] + 0.12 * t * rise
+    A, rise = _post_and_peg(35.0, 0.15)
     angle = np.linspace(0, 2 * np.pi, 40)[:, None]
     across = np.cross(rise, [0.0, 1.0, 0.0])
     ring = [0.0, 0.0, 0.15] + 0.08 * rise + 0.02 * (np.cos(angle) * [0.0, 1.0, 0.0] + np.sin(angle) * across)
-    direction = clear_approach(np.concatenate([post, peg]), ring)
+    direction = clear_approach(A, ring)
     assert direction @ rise > 0.95, direction
 
 
@@ -142,12 +145,9 @@ def test_a_ring_resting_on_its_peg_backs_off_along_it_though_its_inside_is_unsee
     the peg first, sliding along it in contact."""
     from rndf_sim.demo import clear_approach
 
-    t = np.linspace(0, 1, 60)
-    post = np.stack([np.zeros_like(t), np.zeros_like(t), 0.3 * t], 1)
-    peg = np.stack([0.12 * t, np.zeros_like(t), np.full_like(t, 0.2)], 1)
+    A, _ = _post_and_peg(0.0, 0.2)
     angle = np.linspace(0.1, np.pi - 0.1, 20)  # the upper half, its top on the peg
     seen = np.stack([np.full_like(angle, 0.08), 0.02 * np.cos(angle), 0.182 + 0.02 * np.sin(angle)], 1)
-    A = np.concatenate([post, peg])
     np.testing.assert_allclose(clear_approach(A, seen), [0, 0, 1])
     assert clear_approach(A, seen, hangs=True)[0] > 0.9
 
@@ -189,10 +189,7 @@ def test_a_hung_mug_is_also_offered_mirrored_on_its_peg():
     from rndf_protocol.messages import Solution
     from rndf_sim.demo import place_options
 
-    t = np.linspace(0, 1, 80)[:, None]
-    rise = np.array([np.cos(np.deg2rad(30)), 0.0, np.sin(np.deg2rad(30))])
-    post = t * [0.0, 0.0, 0.3]
-    peg = [0.0, 0.0, 0.15] + 0.12 * t * rise
+    A, rise = _post_and_peg(30.0, 0.15)
     across = np.cross(rise, [0.0, 1.0, 0.0])  # perpendicular to the peg, in the vertical plane
     angle = np.linspace(0, 2 * np.pi, 40)[:, None]
     on_peg = np.array([0.0, 0.0, 0.15]) + 0.08 * rise
@@ -201,7 +198,7 @@ def test_a_hung_mug_is_also_offered_mirrored_on_its_peg():
     cloud_B = np.concatenate([handle, opening + np.random.default_rng(0).normal(0, 0.01, (60, 3))])
     frame = np.eye(4)
     frame[:3, 3] = on_peg
-    places = place_options("mug_on_rack", Solution(Pose(np.eye(4)), 0.0, Pose(frame)), {"A": np.concatenate([post, peg]), "B": cloud_B})
+    places = place_options("mug_on_rack", Solution(Pose(np.eye(4)), 0.0, Pose(frame)), {"A": A, "B": cloud_B})
     assert len(places) == 2
     np.testing.assert_allclose(places[0], np.eye(4))
     mirrored = transform_points(places[1], cloud_B)
