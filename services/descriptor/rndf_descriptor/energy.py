@@ -283,6 +283,7 @@ def train_energy(
         "ranks_truth_first": float(np.mean(ranked)),  # demonstrated pose below a grossly wrong one
         "ranking_agreement": float(np.mean(agreement)),  # pairs of poses ordered by energy as by Chamfer
         "train_s": time.time() - started,
+        "train_steps": float(cfg.train_steps),  # a re-teach (the eval's ablations) fits its energy as long
     }
 
 

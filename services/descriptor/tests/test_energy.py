@@ -46,6 +46,7 @@ def test_fitted_energy_pulls_perturbed_demos_back(fitted):
     assert fitted.parameters.ndim == 1 and fitted.hidden == 64 and fitted.model_version
     figures = fitted.figures
     assert figures["chamfer_refined_mm"] < 0.85 * figures["chamfer_perturbed_mm"], figures
+    assert figures["train_steps"] == 40  # what a re-teach of the same task needs to fit it alike
 
 
 def test_refine_ranks_candidates_by_energy_and_improves_a_shifted_pose(core, fitted, bowl_on_mug):

@@ -94,11 +94,12 @@ def _in_process_solver(args: argparse.Namespace):
         if args.keypoint_noise > 0:
             demos = with_keypoint_noise(demos, args.keypoint_noise, args.seed)
         # the pair energy is fitted on the demos' poses alone, not on x_AB: with only the keypoint
-        # moved, the shipped one serves
-        cfg = TeachConfig(align=args.ablation != "no_alignment", energy=args.keypoint_noise == 0)
+        # moved, the shipped one serves; otherwise it is fitted as long as the shipped one was
+        shipped = TaskRegistry([SHIPPED_TASKS]).get(name)
+        steps = int(shipped.energy_figures.get("train_steps", 0))
+        cfg = TeachConfig(align=args.ablation != "no_alignment", energy=args.keypoint_noise == 0, energy_steps=steps)
         task = teach(name, categories, demos, descriptor, cfg)
         if args.keypoint_noise > 0:
-            shipped = TaskRegistry([SHIPPED_TASKS]).get(name)
             task.energy, task.energy_hidden, task.energy_figures = shipped.energy, shipped.energy_hidden, shipped.energy_figures
         save_task(task, task_dir)
     return SolverCore(descriptor, task_dir, solve_cfg=SolveConfig(refine=args.ablation != "no_ebm")).solve

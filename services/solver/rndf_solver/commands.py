@@ -33,12 +33,13 @@ def upright_demos(demos: list, role: str) -> list:
 def _teach(args: argparse.Namespace) -> int:
     from rndf_protocol.demos import load_demos
     from rndf_protocol.messages import TeachRequest
+    from rndf_solver.relational import TeachConfig
 
     name, categories, demos = load_demos(args.demos)
     if args.upright_role:  # "upright on the table", learnt from where this role stood in the demos
         categories, demos = {"B": categories[args.upright_role]}, upright_demos(demos, args.upright_role)
         name = f"{categories['B']}_upright"
-    reply = _local_core(args.out).teach(TeachRequest(args.task or name, categories, demos))
+    reply = _local_core(args.out).teach(TeachRequest(args.task or name, categories, demos), TeachConfig(energy_steps=args.energy_steps))
     print(json.dumps({"task": reply.task, "version": reply.version, "demos": len(demos), "out": args.out}))
     return 0
 
@@ -65,6 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="instead, teach '<category>_upright' (on the table, at a given spot) from where this role stood in the demos",
     )
+    te.add_argument("--energy-steps", type=int, default=0, help="training steps of the pair energy (0: the descriptor service's default)")
     te.add_argument("--out", default="~/.local/share/rndf/tasks", help=f"where to write it (shipped tasks: {SHIPPED_TASKS})")
     te.set_defaults(func=_teach)
     ta = sub.add_parser("tasks", help="list the installed tasks with their versions")
