@@ -310,7 +310,8 @@ def _execute(session, plan: PlanReply, timeout: float) -> ExecuteReply:
 
 def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording: EpisodeRecording | None = None) -> Episode:
     ep = Episode(task, seed, recording)
-    cat_a, cat_b = relation(task).category_A, relation(task).category_B
+    rel = relation(task)
+    cat_a, cat_b = rel.category_A, rel.category_B
     try:
         ep.run("scene", lambda: call(session, keys.verb("sim", "reset"), scene(task, seed), ResetReply, timeout))
         frames = ep.run("capture", lambda: call(session, keys.verb("sim", "capture"), CaptureRequest(cameras=4), CaptureReply, timeout))
@@ -342,9 +343,8 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording:
             ),
         )
         state = call(session, keys.verb("sim", "robot_state"), RobotStateRequest(), RobotStateReply, timeout)
-        hangs = relation(task).hangs_on_peg
         pick, place, T_B = ep.run(
-            "plan", lambda: plan_pick_and_place(session, state.positions, grasps.grasps, places, seg.clouds, timeout, hangs)
+            "plan", lambda: plan_pick_and_place(session, state.positions, grasps.grasps, places, seg.clouds, timeout, rel.hangs_on_peg)
         )
         ep.T_B = T_B.tolist()
         if recording is not None:
