@@ -198,6 +198,9 @@ class RefineReply:
     order: np.ndarray = field(
         default_factory=lambda: np.zeros(0, np.int64), metadata=array(None, dtype="int")
     )  # index of each pose in the request
+    # per pose: the fraction of B's points more than 2 mm inside an A (by A's SDF); empty from a
+    # service older than it
+    penetration: np.ndarray = field(default_factory=lambda: np.zeros(0), metadata=array(None))
 
 
 # --- solver -------------------------------------------------------------------------------

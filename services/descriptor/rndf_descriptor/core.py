@@ -191,7 +191,7 @@ class DescriptorCore:
                     raise InvalidArgument(f"terms[{i}].{exc}") from None
             terms.append(Term(model_A, latent, energy, None, term.weight))
             versions.append(pair_version(version_A, version_B))
-        poses, energies, order = refine(
+        poses, energies, order, through = refine(
             terms,
             model_B,
             latent_B,
@@ -201,4 +201,4 @@ class DescriptorCore:
             req.steps or self.energy.refine_steps,
             self.energy.points,
         )
-        return RefineReply(poses, energies, ",".join(dict.fromkeys(versions)), {"refine_s": time.perf_counter() - started}, order)
+        return RefineReply(poses, energies, ",".join(dict.fromkeys(versions)), {"refine_s": time.perf_counter() - started}, order, through)

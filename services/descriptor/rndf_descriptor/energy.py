@@ -7,6 +7,8 @@ p_i are B's points (farthest-point subset), f_A is A's descriptor field where B'
 under the candidate pose T, f_B is B's own (pose-invariant) descriptor of each point, and g a
 small MLP. Composition sums several such terms (one per relation, each against its own A) and
 can add a clearance term: the fraction of B's points within 5 mm of an A's surface by A's own SDF.
+Refinement also reports each final pose's penetration: the fraction of B's points more than 2 mm
+inside any A by A's SDF, which the solver uses to rank poses that put B through A last.
 
 Training (per task, from its demos) is by unrolled gradient descent: B's final cloud is moved
 away by a random rigid perturbation (up to 5 cm, 15 deg about B's centroid), `unroll` descent
@@ -106,6 +108,10 @@ def _moved(points: Tensor, w: Tensor, t: Tensor, centre: Tensor) -> Tensor:
 
 
 CLEARANCE_M = 0.005
+# deeper than this inside A by A's SDF a point of B is through A, not touching it (the SDF's
+# error near the surface is 1.4-2.4 mm, docs/RESULTS.md)
+PENETRATION_M = 0.002
+PENETRATION_POINTS = 1024  # B's points the penetration is measured on
 MAX_STEP_RAD = 0.05  # one descent step turns B by at most ~3 deg ...
 MAX_STEP_M = 0.01  # ... and moves it by at most 1 cm
 
@@ -130,6 +136,16 @@ def total_energy(terms: list[Term], points: Tensor, collision_weight: float) -> 
             closeness = (CLEARANCE_M - term.model.sdf(latent, points)).clamp_min(0.0) / CLEARANCE_M
             total = total + collision_weight * closeness.clamp_max(1.0).mean(-1)
     return total
+
+
+def penetration(terms: list[Term], points: Tensor) -> Tensor:
+    """points (S, M, 3) of B -> (S,) the fraction of them deeper than PENETRATION_M inside any term's A."""
+    S = points.shape[0]
+    inside = torch.zeros(points.shape[:2], dtype=torch.bool, device=points.device)
+    for term in terms:
+        latent = Latent(term.latent.z.expand(S, -1, -1), term.latent.centre.expand(S, -1))
+        inside |= term.model.sdf(latent, points) < -PENETRATION_M
+    return inside.float().mean(-1)
 
 
 def descend(terms: list[Term], energy_steps: PairEnergy | None, points: Tensor, steps: int, collision_weight: float, create_graph: bool):
@@ -296,10 +312,11 @@ def refine(
     collision_weight: float,
     steps: int,
     n_points: int = 64,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Candidate poses (S, 4, 4) of B (start -> final) refined on the summed energy ->
-    (poses, energies, each one's index in `poses`), lowest energy first. `points_B`: B's cloud in its start pose, `latent_B`
-    its encoding; each learned term gets B's own descriptors at the points the energy sums over."""
+    (poses, energies, each one's index in `poses`, penetration), lowest energy first. `points_B`:
+    B's cloud in its start pose, `latent_B` its encoding; each learned term gets B's own
+    descriptors at the points the energy sums over."""
     device = latent_B.z.device
     pts = torch.from_numpy(normalize_density(points_B, n_points)).to(device)
     with torch.no_grad():
@@ -308,6 +325,8 @@ def refine(
     P = torch.as_tensor(poses, dtype=torch.float32, device=device)
     start = torch.einsum("sij,mj->smi", P[:, :3, :3], pts) + P[:, None, :3, 3]
     steps_from = next((t.energy for t in terms if t.energy is not None), None)
+    if steps_from is None and collision_weight == 0:
+        steps = 0  # nothing to descend on: the poses are only judged (energy 0, penetration)
     w, t, centre, _ = descend(terms, steps_from, start, steps, collision_weight, False)
     with torch.no_grad():
         R = _skew_exp(w)
@@ -320,5 +339,9 @@ def refine(
     out = delta @ poses
     U, _, Vt = np.linalg.svd(out[:, :3, :3])
     out[:, :3, :3] = U @ Vt
+    dense = torch.from_numpy(normalize_density(points_B, PENETRATION_POINTS)).to(device)
+    moved = torch.as_tensor(out, dtype=torch.float32, device=device)
+    with torch.no_grad():
+        through = penetration(terms, torch.einsum("sij,mj->smi", moved[:, :3, :3], dense) + moved[:, None, :3, 3]).cpu().numpy()
     order = np.argsort(final)
-    return out[order], final[order].astype(np.float64), order
+    return out[order], final[order].astype(np.float64), order, through[order].astype(np.float64)

@@ -1,5 +1,6 @@
 """The pair energy (EBM): fitted from demos it pulls perturbed poses back toward the
-demonstrated one; refinement against A's collision term pushes B out of A; bad input is refused."""
+demonstrated one; refinement against A's collision term pushes B out of A and reports how much
+of B is inside A; bad input is refused."""
 
 from __future__ import annotations
 
@@ -92,6 +93,20 @@ def test_collision_term_moves_B_off_A(core, bowl_on_mug):
     reply = core.refine(RefineRequest(cats["B"], demo.cloud_B, sunk[None], [term], collision_weight=1.0, steps=40))
     before, after = in_clearance(sunk), in_clearance(reply.poses[0])
     assert before > 0.05 and after < 0.3 * before, (before, after)
+
+
+def test_refine_reports_how_much_of_B_is_inside_A(core):
+    _, cats, demos = load_demos(DEMOS / "mug_on_rack")
+    for demo in demos[:2]:
+        hung = demo.T_B.matrix
+        # the mug moved sideways onto the rack's post: the post goes through it
+        through_post = hung.copy()
+        through_post[:2, 3] += (demo.cloud_A.mean(0) - _final(demo).mean(0))[:2]
+        term = EnergyTerm(cats["A"], demo.cloud_A)  # no learned energy: the poses are only judged
+        reply = core.refine(RefineRequest(cats["B"], demo.cloud_B, np.stack([hung, through_post]), [term]))
+        np.testing.assert_allclose(reply.poses[list(reply.order).index(0)], hung, atol=1e-6)  # nothing to descend on
+        penetration = dict(zip(reply.order.tolist(), reply.penetration.tolist(), strict=True))
+        assert penetration[0] < 0.005 < penetration[1], penetration
 
 
 def test_bad_energy_requests_are_refused(core, fitted, bowl_on_mug):

@@ -14,7 +14,8 @@ frame, and with it B's query points, in the world; then find the pose of B whose
 points matches B's targets
 (stage B): localising on B's start cloud gives P = T_B^-1. Stage B's best candidates are then
 refined on the energy (and, optionally, a collision term keeping B's points out of A), and
-ranked by it, those close to their frame's best stage-B loss first.
+ranked by it, those close to their frame's best stage-B loss first and those that put B through
+A (by A's SDF) after all the others.
 """
 
 from __future__ import annotations
@@ -76,6 +77,10 @@ class SolveConfig:
     refine_within: float = 0.05
     frame_hypotheses: int = 2  # distinct stage-A frames taken on to stage B when an energy ranks them
     collision_weight: float = 0.0
+    # refined candidates with more than this fraction of B's points over 2 mm inside A are ranked
+    # after all the others: a peg through a mug's wall scores as low an energy as one through its
+    # handle (docs/DESIGN.md "Solver")
+    max_penetration: float = 0.005
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -83,6 +88,8 @@ class SolveConfig:
             raise ValueError("SolveConfig: solutions, refine_candidates, frame_hypotheses >= 1 and collision_weight >= 0 are required")
         if self.refine_within < 0:
             raise ValueError(f"SolveConfig.refine_within: a fraction >= 0, got {self.refine_within}")
+        if not 0 <= self.max_penetration <= 1:
+            raise ValueError(f"SolveConfig.max_penetration: a fraction in [0, 1], got {self.max_penetration}")
 
 
 def _distinct(poses: np.ndarray, n: int, min_angle_deg: float = 30.0, min_shift_m: float = 0.02) -> list[np.ndarray]:
@@ -231,13 +238,20 @@ def solve(
             )
         )
         timings["refine_s"] = time.perf_counter() - start
-        # by energy, but those far above their stage B's best loss after all the close ones;
-        # which request pose each refined one is (so its frame) is known only through `order`
-        # (a descriptor service older than it ranks by energy alone, frames unknown)
+        # by energy, but those far above their stage B's best loss after all the close ones, and
+        # those through A after all; which request pose each refined one is (so its frame) is
+        # known only through `order` (an older descriptor service sends neither it nor penetration)
         known = len(refined.order) == len(refined.poses)
         far = ~np.concatenate(close)[refined.order] if known else np.zeros(len(refined.poses), bool)
-        order = np.lexsort((refined.energies, far))
+        through = (
+            refined.penetration > cfg.max_penetration
+            if len(refined.penetration) == len(refined.poses)
+            else np.zeros(len(refined.poses), bool)
+        )
+        order = np.lexsort((refined.energies, far, through))
         candidates, ranking = refined.poses[order], refined.energies[order]
+        if through.any() or len(refined.penetration):
+            scores["penetration"] = float(refined.penetration[order[0]]) if len(refined.penetration) else 0.0
         frame_of = frame_of[refined.order[order]] if known else None
         scores["energy"] = float(ranking[0])
     ranked = [

@@ -155,9 +155,11 @@ def test_query_points_spread_as_far_as_B_reaches_and_frame_points_stay_close(tau
 
 class _ScriptedBackend:
     """Stage B finds two upright candidates and a far worse tilted one; the energy prefers the
-    tilted one (as a task's energy did for bottles)."""
+    tilted one (as a task's energy did for bottles). `penetration`: per candidate, the fraction of
+    B's points the refinement found inside A."""
 
-    def __init__(self) -> None:
+    def __init__(self, penetration: tuple[float, ...] = ()) -> None:
+        self.penetration = np.array(penetration)
         self.tilted = np.eye(4)
         self.tilted[:3, :3] = Rotation.from_euler("x", 35, degrees=True).as_matrix()
 
@@ -173,7 +175,8 @@ class _ScriptedBackend:
 
         energies = np.array([-1.0, -1.1, -2.0])  # lowest for the tilted one
         order = np.argsort(energies)
-        return RefineReply(req.poses[order], energies[order], "v", {}, order)
+        through = self.penetration[order] if len(self.penetration) else np.zeros(0)
+        return RefineReply(req.poses[order], energies[order], "v", {}, order, through)
 
 
 def test_energy_ranks_only_among_candidates_close_to_the_best_descriptor_loss():
@@ -188,6 +191,25 @@ def test_energy_ranks_only_among_candidates_close_to_the_best_descriptor_loss():
     assert [s.score for s in reply.solutions] == [-1.1, -1.0, -2.0]
     loose = solve(task, clouds, _ScriptedBackend(), SolveConfig(refine_candidates=3, frame_hypotheses=1, refine_within=1.0))
     assert loose.solutions[0].score == -2.0
+
+
+def test_candidates_that_put_B_through_A_are_ranked_after_all_others():
+    from rndf_solver.relational import SolveConfig, solve
+    from rndf_solver.taskfile import CompiledTask
+
+    X = np.zeros((8, 3))
+    task = CompiledTask("t", {"A": "container", "B": "bottle"}, X, X, np.zeros((8, 4)), np.zeros((8, 4)), "v", energy=np.ones(3))
+    clouds = {"A": np.zeros((50, 3)), "B": np.zeros((50, 3))}
+    cfg = SolveConfig(refine_candidates=3, frame_hypotheses=1)
+    # the best upright candidate by energy has 3 % of B inside A: it goes after the far tilted one
+    reply = solve(task, clouds, _ScriptedBackend(penetration=(0.0, 0.03, 0.0)), cfg)
+    assert [s.score for s in reply.solutions] == [-1.0, -2.0, -1.1]
+    assert reply.scores["penetration"] == 0.0
+    # within the tolerance it keeps its place
+    grazing = solve(task, clouds, _ScriptedBackend(penetration=(0.0, 0.004, 0.0)), cfg)
+    assert [s.score for s in grazing.solutions] == [-1.1, -1.0, -2.0]
+    with pytest.raises(ValueError, match="max_penetration"):
+        SolveConfig(max_penetration=1.5)
 
 
 def test_each_solution_names_the_task_frame_it_was_found_for():
