@@ -101,8 +101,12 @@ class RelationClient:
         req = SequenceRequest(steps, {k: np.asarray(v) for k, v in clouds.items()}, request_id=uuid.uuid4().hex)
         return call(self.session, keys.verb("solver", "sequence"), req, SequenceReply, timeout or 4 * self.timeout)
 
-    def teach(self, task: str, categories: dict[str, str], demos: list[Demo], timeout: float = 900.0) -> TeachReply:
-        return call(self.session, keys.verb("solver", "teach"), TeachRequest(task, categories, demos), TeachReply, timeout)
+    def teach(
+        self, task: str, categories: dict[str, str], demos: list[Demo], timeout: float = 900.0, energy_steps: int = 0
+    ) -> TeachReply:
+        """`energy_steps`: training steps of the task's pair energy (0: the service's default)."""
+        request = TeachRequest(task, categories, demos, energy_steps)
+        return call(self.session, keys.verb("solver", "teach"), request, TeachReply, timeout)
 
     def tasks(self, timeout: float | None = None) -> list[TaskInfo]:
         return call(self.session, keys.verb("solver", "tasks"), TasksRequest(), TasksReply, timeout or self.timeout).tasks
@@ -144,5 +148,5 @@ class AsyncRelationClient:
     async def tasks(self) -> list[TaskInfo]:
         return await asyncio.to_thread(self._client.tasks)
 
-    async def teach(self, task: str, categories: dict[str, str], demos: list[Demo]) -> TeachReply:
-        return await asyncio.to_thread(self._client.teach, task, categories, demos)
+    async def teach(self, task: str, categories: dict[str, str], demos: list[Demo], energy_steps: int = 0) -> TeachReply:
+        return await asyncio.to_thread(self._client.teach, task, categories, demos, energy_steps=energy_steps)

@@ -242,6 +242,9 @@ class TeachRequest:
     task: str
     categories: dict[str, str]  # "A"/"B" -> category
     demos: list[Demo]
+    # training steps of the task's pair energy, 0: the descriptor service's default (a task's own
+    # need: the rack's shipped task was fitted with 1000, docs/DESIGN.md "Pair energy")
+    energy_steps: int = 0
 
 
 @dataclass

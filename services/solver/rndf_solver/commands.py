@@ -33,13 +33,12 @@ def upright_demos(demos: list, role: str) -> list:
 def _teach(args: argparse.Namespace) -> int:
     from rndf_protocol.demos import load_demos
     from rndf_protocol.messages import TeachRequest
-    from rndf_solver.relational import TeachConfig
 
     name, categories, demos = load_demos(args.demos)
     if args.upright_role:  # "upright on the table", learnt from where this role stood in the demos
         categories, demos = {"B": categories[args.upright_role]}, upright_demos(demos, args.upright_role)
         name = f"{categories['B']}_upright"
-    reply = _local_core(args.out).teach(TeachRequest(args.task or name, categories, demos), TeachConfig(energy_steps=args.energy_steps))
+    reply = _local_core(args.out).teach(TeachRequest(args.task or name, categories, demos, args.energy_steps))
     print(json.dumps({"task": reply.task, "version": reply.version, "demos": len(demos), "out": args.out}))
     return 0
 

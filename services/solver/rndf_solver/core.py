@@ -98,7 +98,9 @@ class SolverCore:
     def teach(self, req: TeachRequest, cfg: TeachConfig = TeachConfig()) -> TeachReply:
         if not req.task.replace("_", "").isalnum():
             raise InvalidArgument(f"task: {req.task!r} must be letters, digits and underscores")
-        task = teach(req.task, req.categories, req.demos, self.backend, cfg)
+        if req.energy_steps < 0:
+            raise InvalidArgument(f"energy_steps: must be >= 0, got {req.energy_steps}")
+        task = teach(req.task, req.categories, req.demos, self.backend, replace(cfg, energy_steps=req.energy_steps or cfg.energy_steps))
         save_task(task, self.task_dir)
         return TeachReply(task.name, task.version)
 

@@ -30,7 +30,7 @@ def taught(descriptor, tmp_path_factory):
     task_dir = tmp_path_factory.mktemp("tasks")
     core = SolverCore(descriptor, task_dir)
     _, cats, demos = load_demos(DEMOS / "bowl_on_mug")
-    core.teach(TeachRequest("bowl_small", cats, demos[:3]), TeachConfig(query_points=128, rounds=1, energy_steps=20))
+    core.teach(TeachRequest("bowl_small", cats, demos[:3], energy_steps=20), TeachConfig(query_points=128, rounds=1))
     return core, demos
 
 
@@ -46,6 +46,10 @@ def test_teach_writes_a_versioned_task(taught):
     assert infos["bowl_small"].version.startswith("bowl_small@")
     task = core.registry.get("bowl_small")
     assert task.query_points.shape == (128, 3) and task.target_A.shape == (128, 640) and task.demos == 3
+    assert task.energy_figures["train_steps"] == 20  # the request's, not the service's default
+    _, cats, demos = load_demos(DEMOS / "bowl_on_mug")
+    with pytest.raises(InvalidArgument, match="energy_steps"):
+        core.teach(TeachRequest("bowl_small", cats, demos[:3], energy_steps=-1))
 
 
 def test_solve_on_a_taught_demo_reproduces_its_motion(taught):
