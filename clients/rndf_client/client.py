@@ -101,9 +101,7 @@ class RelationClient:
         req = SequenceRequest(steps, {k: np.asarray(v) for k, v in clouds.items()}, request_id=uuid.uuid4().hex)
         return call(self.session, keys.verb("solver", "sequence"), req, SequenceReply, timeout or 4 * self.timeout)
 
-    def teach(
-        self, task: str, categories: dict[str, str], demos: list[Demo], timeout: float = 900.0, energy_steps: int = 0
-    ) -> TeachReply:
+    def teach(self, task: str, categories: dict[str, str], demos: list[Demo], timeout: float = 900.0, energy_steps: int = 0) -> TeachReply:
         """`energy_steps`: training steps of the task's pair energy (0: the service's default)."""
         request = TeachRequest(task, categories, demos, energy_steps)
         return call(self.session, keys.verb("solver", "teach"), request, TeachReply, timeout)
