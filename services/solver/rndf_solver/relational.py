@@ -243,15 +243,12 @@ def solve(
         # known only through `order` (an older descriptor service sends neither it nor penetration)
         known = len(refined.order) == len(refined.poses)
         far = ~np.concatenate(close)[refined.order] if known else np.zeros(len(refined.poses), bool)
-        through = (
-            refined.penetration > cfg.max_penetration
-            if len(refined.penetration) == len(refined.poses)
-            else np.zeros(len(refined.poses), bool)
-        )
+        measured = len(refined.penetration) == len(refined.poses)
+        through = refined.penetration > cfg.max_penetration if measured else np.zeros(len(refined.poses), bool)
         order = np.lexsort((refined.energies, far, through))
         candidates, ranking = refined.poses[order], refined.energies[order]
-        if through.any() or len(refined.penetration):
-            scores["penetration"] = float(refined.penetration[order[0]]) if len(refined.penetration) else 0.0
+        if measured:
+            scores["penetration"] = float(refined.penetration[order[0]])
         frame_of = frame_of[refined.order[order]] if known else None
         scores["energy"] = float(ranking[0])
     ranked = [
