@@ -39,3 +39,22 @@ def test_results_render_every_record_with_its_command_and_date(tmp_path, monkeyp
     assert "## NDF quality" in text and "`rndf report ndf --save x.json`" in text
     assert "| mug | 1.234 | 2.5 |" in text and "| rack | 3 |" in text
     assert "results/ndf_training.png" in text
+
+
+def test_a_terminated_command_still_runs_its_cleanup():
+    """What `rndf demo` relies on to stop the stack it started when it is killed."""
+    script = (
+        "import time\n"
+        "from rndf_client.cli import exit_on_sigterm\n"
+        "exit_on_sigterm()\n"
+        "try:\n"
+        "    print('ready', flush=True)\n"
+        "    time.sleep(60)\n"
+        "finally:\n"
+        "    print('stopped the stack', flush=True)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "ready"
+    proc.terminate()
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 143 and "stopped the stack" in out
