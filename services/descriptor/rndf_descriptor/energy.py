@@ -127,7 +127,7 @@ def total_energy(terms: list[Term], points: Tensor, collision_weight: float) -> 
     S = points.shape[0]
     total = torch.zeros(S, device=points.device)
     for term in terms:
-        latent = Latent(term.latent.z.expand(S, -1, -1), term.latent.centre.expand(S, -1))
+        latent = term.latent.expand(S)
         if term.energy is not None:
             total = total + term.weight * term.energy(term.model.descriptors(latent, points), term.desc_B)
         if collision_weight > 0:
@@ -143,7 +143,7 @@ def penetration(terms: list[Term], points: Tensor) -> Tensor:
     S = points.shape[0]
     inside = torch.zeros(points.shape[:2], dtype=torch.bool, device=points.device)
     for term in terms:
-        latent = Latent(term.latent.z.expand(S, -1, -1), term.latent.centre.expand(S, -1))
+        latent = term.latent.expand(S)
         inside |= term.model.sdf(latent, points) < -PENETRATION_M
     return inside.float().mean(-1)
 
@@ -303,6 +303,12 @@ def train_energy(
     }
 
 
+def _posed(poses: np.ndarray, points: Tensor) -> Tensor:
+    """poses (S, 4, 4), points (M, 3) -> (S, M, 3): the points moved by each pose."""
+    P = torch.as_tensor(poses, dtype=torch.float32, device=points.device)
+    return torch.einsum("sij,mj->smi", P[:, :3, :3], points) + P[:, None, :3, 3]
+
+
 def refine(
     terms: list[Term],
     model_B: NDF,
@@ -322,8 +328,7 @@ def refine(
     with torch.no_grad():
         desc_B = model_B.descriptors(latent_B, pts[None])[0]
     terms = [Term(t.model, t.latent, t.energy, desc_B if t.energy is not None else None, t.weight) for t in terms]
-    P = torch.as_tensor(poses, dtype=torch.float32, device=device)
-    start = torch.einsum("sij,mj->smi", P[:, :3, :3], pts) + P[:, None, :3, 3]
+    start = _posed(poses, pts)
     steps_from = next((t.energy for t in terms if t.energy is not None), None)
     if steps_from is None and collision_weight == 0:
         steps = 0  # nothing to descend on: the poses are only judged (energy 0, penetration)
@@ -340,8 +345,7 @@ def refine(
     U, _, Vt = np.linalg.svd(out[:, :3, :3])
     out[:, :3, :3] = U @ Vt
     dense = torch.from_numpy(normalize_density(points_B, PENETRATION_POINTS)).to(device)
-    moved = torch.as_tensor(out, dtype=torch.float32, device=device)
     with torch.no_grad():
-        through = penetration(terms, torch.einsum("sij,mj->smi", moved[:, :3, :3], dense) + moved[:, None, :3, 3]).cpu().numpy()
+        through = penetration(terms, _posed(out, dense)).cpu().numpy()
     order = np.argsort(final)
     return out[order], final[order].astype(np.float64), order, through[order].astype(np.float64)

@@ -81,8 +81,7 @@ def _skew_exp(w: Tensor) -> Tensor:
 def _descriptor_loss(model: NDF, latent: Latent, points: Tensor, target: Tensor) -> Tensor:
     """points (S, T, 3), target (T, D) -> (S,) mean L1 descriptor distance."""
     S = points.shape[0]
-    expanded = Latent(latent.z.expand(S, -1, -1), latent.centre.expand(S, -1))
-    desc = model.descriptors(expanded, points)
+    desc = model.descriptors(latent.expand(S), points)
     return (desc - target[None]).abs().sum(-1).mean(-1)
 
 
@@ -94,7 +93,7 @@ def _field_and_jacobian(model: NDF, latent: Latent, points: Tensor) -> tuple[Ten
     forward differences: one batched forward pass, no graph."""
     S = points.shape[0]
     shifted = torch.cat([points] + [points + FD_STEP_M * torch.eye(3, device=points.device)[k] for k in range(3)])
-    expanded = Latent(latent.z.expand(4 * S, -1, -1), latent.centre.expand(4 * S, -1))
+    expanded = latent.expand(4 * S)
     desc = model.descriptors(expanded, shifted).view(4, S, *points.shape[1:2], -1)
     return desc[0], torch.stack([(desc[k + 1] - desc[0]) / FD_STEP_M for k in range(3)], -1)
 

@@ -159,6 +159,10 @@ class Latent:
     z: Tensor
     centre: Tensor
 
+    def expand(self, S: int) -> Latent:
+        """One encoded cloud (batch 1) as a batch of S views of it, to query S point sets at once."""
+        return Latent(self.z.expand(S, -1, -1), self.centre.expand(S, -1))
+
 
 class NDF(nn.Module):
     def __init__(self, cfg: NDFConfig = NDFConfig(), input_points: int = DEFAULT_POINTS) -> None:
