@@ -8,7 +8,7 @@ PREFIX = "rndf"
 SERVICES: tuple[str, ...] = ("perception", "descriptor", "solver", "grasp", "planner", "sim")
 
 VERBS: dict[str, tuple[str, ...]] = {
-    "perception": ("segment",),
+    "perception": ("segment", "locate"),
     "descriptor": ("encode", "descriptors", "localize", "train_energy", "refine"),
     "solver": ("solve", "teach", "tasks", "sequence"),
     "grasp": ("propose",),

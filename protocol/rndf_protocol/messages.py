@@ -84,6 +84,25 @@ class SegmentReply:
     stats: dict[str, float] = field(default_factory=dict)
 
 
+@dataclass
+class LocateRequest:
+    """Where an object seen before is now (one held in the hand, say): its earlier cloud and the
+    motion it is expected to have made since."""
+
+    frames: list[CameraFrame]
+    reference: np.ndarray = field(metadata=array(None, 3))  # the object's earlier cloud, world frame
+    expected: Pose = field(default_factory=Pose.identity)  # its expected motion since (world frame)
+    request_id: str = ""
+
+
+@dataclass
+class LocateReply:
+    motion: Pose  # the motion of `reference` to where the object is seen now (world frame)
+    fitness: float  # fraction of the seen points within the registration's distance of `reference`
+    rmse_m: float  # their RMS distance after registration
+    cloud: np.ndarray = field(metadata=array(None, 3))  # the object's points as seen now
+
+
 # --- descriptor ---------------------------------------------------------------------------
 
 
@@ -447,6 +466,7 @@ class ErrorReply:
 
 REQUEST_TYPES: dict[str, type] = {
     "perception/segment": SegmentRequest,
+    "perception/locate": LocateRequest,
     "descriptor/encode": EncodeRequest,
     "descriptor/descriptors": DescriptorsRequest,
     "descriptor/localize": LocalizeRequest,

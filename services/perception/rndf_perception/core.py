@@ -4,6 +4,9 @@ fuse (back-project every frame into the world) -> crop to the workspace box -> r
 plane (RANSAC, open3d) -> voxel downsample -> DBSCAN (open3d) -> keep the two largest clusters,
 absorbing small clusters near them (a handle cut off by an occlusion) and dropping the rest ->
 label A and B by side of the table (`a_side`), as the paper's setup placed them.
+
+`locate` finds an object seen before (one carried in the hand) in new frames: the clusters that
+lie mostly near where it is expected, registered to its earlier cloud by ICP (open3d).
 """
 
 from __future__ import annotations
@@ -12,18 +15,19 @@ import time
 
 import numpy as np
 import open3d as o3d
+from scipy.spatial import cKDTree
 
 from rndf_perception.config import PerceptionConfig
 from rndf_protocol.camera import backproject
 from rndf_protocol.errors import InvalidArgument, NotFound
-from rndf_protocol.messages import SegmentReply, SegmentRequest
+from rndf_protocol.messages import LocateReply, LocateRequest, Pose, SegmentReply, SegmentRequest, transform_points
 
 
 class PerceptionCore:
     def __init__(self, cfg: PerceptionConfig = PerceptionConfig()) -> None:
         self.cfg = cfg
 
-    def fuse(self, req: SegmentRequest) -> np.ndarray:
+    def fuse(self, req: SegmentRequest | LocateRequest) -> np.ndarray:
         if not req.frames:
             raise InvalidArgument("frames: at least one camera frame is needed")
         clouds = []
@@ -51,6 +55,11 @@ class PerceptionCore:
             points = points[points[:, 2] > self.cfg.table_height + self.cfg.plane_distance]
         return points
 
+    def _scene_points(self, fused: np.ndarray) -> np.ndarray:
+        if len(fused) == 0:
+            raise NotFound("no valid depth in any frame: check the cameras")
+        return self._crop_and_deplane(fused)
+
     def objects(self, points: np.ndarray) -> list[np.ndarray]:
         """Object clouds, largest first."""
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).voxel_down_sample(self.cfg.voxel)
@@ -75,9 +84,7 @@ class PerceptionCore:
         if roles != ["A", "B"]:
             raise InvalidArgument(f"categories: expected roles A and B, got {roles}")
         fused = self.fuse(req)
-        if len(fused) == 0:
-            raise NotFound("no valid depth in any frame: check the cameras")
-        objects = self.objects(self._crop_and_deplane(fused))
+        objects = self.objects(self._scene_points(fused))
         if len(objects) < 2:
             raise NotFound(
                 f"found {len(objects)} object(s) in the workspace, expected 2 (A: {req.categories['A']}, B: {req.categories['B']}); "
@@ -95,3 +102,33 @@ class PerceptionCore:
             "seconds": time.perf_counter() - start,
         }
         return SegmentReply({"A": a.astype(np.float32), "B": b.astype(np.float32)}, stats)
+
+    def locate(self, req: LocateRequest) -> LocateReply:
+        reference = np.asarray(req.reference, np.float64)
+        if reference.ndim != 2 or reference.shape[1:] != (3,) or len(reference) < self.cfg.min_object_points:
+            raise InvalidArgument(f"reference: expected at least {self.cfg.min_object_points} points (N, 3), got {reference.shape}")
+        if not np.all(np.isfinite(reference)):
+            raise InvalidArgument("reference: contains NaN or infinite coordinates")
+        expected = transform_points(req.expected.matrix, reference)
+        clusters = self.objects(self._scene_points(self.fuse(req)))
+        tree = cKDTree(expected)
+        # a hand's fingers can cut a held object in two, so every cluster mostly near it is it
+        near = [c for c in clusters if np.mean(tree.query(c)[0] < self.cfg.locate_distance) > 0.5]
+        if not near:
+            raise NotFound(f"no object within {self.cfg.locate_distance * 100:.0f} cm of where it was expected: it fell, or is hidden")
+        seen = np.concatenate(near)
+        # the new view registered onto the earlier one: every point seen now has a counterpart
+        # there (that cloud is the fuller one), not the other way round
+        source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(seen))
+        # point-to-point: point-to-plane slid off a bottle (near-symmetric, its normals hardly
+        # pin a turn about its axis) 10-17 cm in the test below
+        target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(expected))
+        reg = o3d.pipelines.registration
+        T = np.eye(4)
+        # coarse to fine; the last, under 4 mm, leaves out what the earlier view lacks (a mug's
+        # bottom, seen once it is tilted in the hand: 3-5 mm off at 7.5 mm, 2.5-3.7 at 3.75)
+        for distance in self.cfg.locate_distance / np.array([1, 2, 4, 8]):
+            result = reg.registration_icp(source, target, distance, T, reg.TransformationEstimationPointToPoint())
+            T = result.transformation
+        motion = np.linalg.inv(T) @ req.expected.matrix
+        return LocateReply(Pose(motion), float(result.fitness), float(result.inlier_rmse), seen.astype(np.float32))

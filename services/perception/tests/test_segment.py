@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from rndf_perception.core import PerceptionCore
 from rndf_protocol import InvalidArgument, NotFound
-from rndf_protocol.messages import CameraFrame, Pose, SegmentRequest
+from rndf_protocol.messages import CameraFrame, LocateRequest, Pose, SegmentRequest, transform_points
 from rndf_sim.objects import make_object
 from rndf_sim.world import TABLE_HEIGHT, World
 
@@ -69,3 +70,42 @@ def test_bad_requests(world):
         PerceptionCore().segment(SegmentRequest([], {"A": "rack", "B": "mug"}))
     with pytest.raises(InvalidArgument, match="roles A and B"):
         PerceptionCore().segment(SegmentRequest(_frames(world, 1, 0.0), {"A": "rack"}))
+
+
+def _surface_gap(T: np.ndarray, truth: np.ndarray, points: np.ndarray) -> float:
+    """How far the surface moved by T lies from where it truly is (95th percentile, m): a turn
+    about a bowl's axis of symmetry cannot be seen, and does not count."""
+    return float(np.percentile(cKDTree(transform_points(truth, points)).query(transform_points(T, points))[0], 95))
+
+
+@pytest.mark.parametrize(("cat_a", "cat_b", "instance"), PAIRS)
+def test_locate_finds_an_object_that_moved_otherwise_than_expected(world, cat_a, cat_b, instance):
+    """B as a hand would hold it: lifted, but slid 1.5 cm and turned 10 deg in the fingers on
+    the way; `locate` is told only of the lift and finds the whole motion from a new view."""
+    _scene(world, cat_a, cat_b, instance)
+    reference = PerceptionCore().segment(SegmentRequest(_frames(world, 4, 0.0), {"A": cat_a, "B": cat_b})).clouds["B"]
+    lift = np.eye(4)
+    lift[2, 3] = 0.12
+    centre = reference.mean(0)
+    slip = np.eye(4)
+    slip[:3, :3] = Rotation.from_rotvec(np.radians(10) * np.array([0.6, 0.0, 0.8])).as_matrix()
+    slip[:3, 3] = centre - slip[:3, :3] @ centre + [0.015, -0.005, 0.0]
+    truth = lift @ slip
+    world.set_pose("B", truth @ world.pose("B"))  # held still in the air: no physics step
+    reply = PerceptionCore().locate(LocateRequest(_frames(world, 4, 0.002), reference, Pose(lift)))
+    assert _surface_gap(lift, truth, reference) > 0.008  # what it was told is well off
+    assert _surface_gap(reply.motion.matrix, truth, reference) < 0.003  # the clouds' point spacing
+    assert reply.fitness > 0.9 and reply.rmse_m < 0.003
+    assert cKDTree(transform_points(truth, reference)).query(reply.cloud)[0].max() < 0.01, "A's points were taken as B's"
+
+
+def test_locate_fails_clearly(world):
+    _scene(world, "rack", "mug", 1043)
+    reference = PerceptionCore().segment(SegmentRequest(_frames(world, 4, 0.0), {"A": "rack", "B": "mug"})).clouds["B"]
+    away = np.eye(4)
+    away[0, 3] = 0.25
+    with pytest.raises(NotFound, match="where it was expected"):
+        PerceptionCore().locate(LocateRequest(_frames(world, 4, 0.0), reference, Pose(away)))
+    for bad, why in ((reference[:3], "at least"), (np.full_like(reference, np.nan), "NaN"), (reference[:, :2], "at least")):
+        with pytest.raises(InvalidArgument, match=why):
+            PerceptionCore().locate(LocateRequest(_frames(world, 1, 0.0), bad, Pose.identity()))

@@ -21,6 +21,9 @@ from rndf_protocol.messages import ExecuteReply, ExecuteRequest, PlanReply, Plan
 # random restarts for a waypoint's joint goal: beside a rack or a mug several arm branches reach
 # the same tool pose and only some are free of it
 GOAL_IK_SEEDS = 16
+# a measured start may lie this far past a limit (a joint pushed there under load: one demo
+# episode's state after the carry was refused); it is planned from the nearest one within them
+START_LIMIT_SLACK_RAD = 0.02
 
 
 def _interpolate_pose(a: np.ndarray, b: np.ndarray, s: float) -> np.ndarray:
@@ -76,8 +79,9 @@ class PlannerCore:
             if flags and len(flags) != len(req.waypoints):
                 raise InvalidArgument(f"{name}: {len(flags)} entries for {len(req.waypoints)} waypoints")
         q = np.asarray(req.start, float)
-        if np.any(q < self.robot.lower - 1e-6) or np.any(q > self.robot.upper + 1e-6):
+        if np.any(q < self.robot.lower - START_LIMIT_SLACK_RAD) or np.any(q > self.robot.upper + START_LIMIT_SLACK_RAD):
             raise InvalidArgument("start: outside the Panda's joint limits")
+        q = np.clip(q, self.robot.lower, self.robot.upper)
         obstacles = np.zeros((0, 3)) if req.obstacles is None else np.asarray(req.obstacles, float)
         scene = Scene(self.robot, obstacles, self.cfg.table_height, req.carried, **self._level_carry(req, q))
         rng = np.random.default_rng(0)

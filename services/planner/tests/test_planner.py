@@ -134,3 +134,15 @@ def test_a_held_object_that_starts_and_ends_level_is_carried_level(core):
     )
     traj = core.plan(PlanRequest(start, [Pose(turned)], carried=stick, gripper_start=0.0)).trajectory
     assert _tilts(core, traj.positions[-1:], start)[0] == pytest.approx(60.0, abs=1.0)
+
+
+def test_a_start_just_past_a_limit_is_planned_from_within_it(core):
+    """A measured state can sit a hair past a limit (a joint pushed there under load); it is
+    planned from the nearest configuration within the limits, and only well past them refused."""
+    start = np.array(HOME, float)
+    start[3] = core.robot.upper[3] + 0.01
+    trajectory = core.plan(PlanRequest(start, [_down(0.5, 0.0, 0.8)])).trajectory
+    assert np.all(trajectory.positions <= core.robot.upper + 1e-9) and np.all(trajectory.positions >= core.robot.lower - 1e-9)
+    start[3] = core.robot.upper[3] + 0.05
+    with pytest.raises(InvalidArgument, match="joint limits"):
+        core.plan(PlanRequest(start, [_down(0.5, 0.0, 0.8)]))

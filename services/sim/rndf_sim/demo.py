@@ -29,6 +29,8 @@ from rndf_protocol.messages import (
     GraspRequest,
     JudgeReply,
     JudgeRequest,
+    LocateReply,
+    LocateRequest,
     ObjectSpec,
     PlanReply,
     PlanRequest,
@@ -60,6 +62,7 @@ class Episode:
     success: bool = False
     T_B: list | None = None
     reason: str = ""
+    in_hand: dict = field(default_factory=dict)  # how far B had moved in the hand when looked at
 
     def run(self, name: str, fn: Callable[[], object]) -> object:
         start = time.perf_counter()
@@ -83,6 +86,7 @@ class Episode:
             "success": self.success,
             "reason": self.reason,
             "T_B": self.T_B,
+            "in_hand": self.in_hand,
             "stages": self.stages,
         }
 
@@ -247,51 +251,69 @@ def pick_request(start: np.ndarray, G: np.ndarray, obstacles: np.ndarray | None 
     return PlanRequest(start, [pre_grasp, Pose(G), Pose(G), lifted], obstacles, [False, True, True, True], [0.08, 0.08, 0.0, 0.0])
 
 
+def carry_request(start: np.ndarray, place: np.ndarray, approach: np.ndarray, carried: np.ndarray, obstacles: np.ndarray) -> PlanRequest:
+    """Holding B, to the pre-place pose: the hand at `place` backed off along `approach`."""
+    return PlanRequest(start, [_offset(place, approach * APPROACH_M)], obstacles, [False], [0.0], carried, gripper_start=0.0)
+
+
+def place_request(
+    start: np.ndarray, place: np.ndarray, approach: np.ndarray, carried: np.ndarray, obstacles: np.ndarray, hangs: bool
+) -> PlanRequest:
+    """From the pre-place (the hand there, or within a few mm of it), straight to it, straight
+    in along `approach`, open, straight back out."""
+    pre_place = _offset(place, approach * APPROACH_M)
+    # after the release the open hand goes back to the pre-place, but from a hang it backs
+    # out of the grasp along its own axis: back along the peg it dragged the rim along
+    # with the fingers round it (for a bottle held from the side, backing out along the
+    # hand knocked one of 20 over: in-process 16 against 17/20)
+    backed_out = _offset(place, -place[:3, 2] * APPROACH_M) if hangs else pre_place
+    return PlanRequest(
+        start,
+        [pre_place, Pose(place), Pose(place), backed_out],
+        obstacles,
+        [True, True, True, True],
+        [0.0, 0.0, 0.08, 0.08],
+        carried,
+        gripper_start=0.0,  # holding B all the way to the place
+    )
+
+
+def _in_hand(hand: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """World points in the frame of a hand at `hand`."""
+    return (points - hand[:3, 3]) @ hand[:3, :3]
+
+
+@dataclass
+class PickAndPlace:
+    pick: PlanReply
+    carry: PlanReply  # B held, to the pre-place
+    place: PlanReply  # from there in, open, out: as planned before the pick, B where grasped
+    T_B: np.ndarray  # where B goes
+    G: np.ndarray  # the hand's pose at the grasp
+    approach: np.ndarray  # unit direction B comes in from
+
+
 def plan_pick_and_place(
     session, start: np.ndarray, grasps: list, places: list[np.ndarray], clouds: dict, timeout: float, hangs: bool = False
-) -> tuple[PlanReply, PlanReply, np.ndarray]:
-    """Pick: above the grasp, straight down the approach, close, lift. Place: the carried object
-    to its pre-place pose (backed off along `clear_approach`), straight in, open, straight back
-    out. The first (place, grasp) pair of `by_place_approach` whose whole motion plans is used."""
+) -> PickAndPlace:
+    """Pick: above the grasp, straight down the approach, close, lift. Carry: to the pre-place
+    (backed off along `clear_approach`). Place: `place_request`. The first (place, grasp) pair
+    of `by_place_approach` whose whole motion plans is used."""
     approaches = [clear_approach(clouds["A"], transform_points(T_B, clouds["B"]), hangs) for T_B in places]
     errors = []
     for k, g in by_place_approach(grasps, places):
         T_B, approach = places[k], approaches[k]
         G = g.pose.matrix
-        place = T_B @ G
+        carried = _in_hand(G, clouds["B"])
         stage = "pick"
         try:
-            pick = call(
-                session,
-                keys.verb("planner", "plan"),
-                pick_request(start, G, clouds["A"]),
-                PlanReply,
-                timeout,
-            )
+            pick = call(session, keys.verb("planner", "plan"), pick_request(start, G, clouds["A"]), PlanReply, timeout)
             stage = "place"
-            carried = (clouds["B"] - G[:3, 3]) @ G[:3, :3]
-            pre_place = _offset(place, approach * APPROACH_M)
-            # after the release the open hand goes back to the pre-place, but from a hang it backs
-            # out of the grasp along its own axis: back along the peg it dragged the rim along
-            # with the fingers round it (for a bottle held from the side, backing out along the
-            # hand knocked one of 20 over: in-process 16 against 17/20)
-            backed_out = _offset(place, -place[:3, 2] * APPROACH_M) if hangs else pre_place
-            place_plan = call(
-                session,
-                keys.verb("planner", "plan"),
-                PlanRequest(
-                    pick.trajectory.positions[-1],
-                    [pre_place, Pose(place), Pose(place), backed_out],
-                    clouds["A"],
-                    [False, True, True, True],
-                    [0.0, 0.0, 0.08, 0.08],
-                    carried,
-                    gripper_start=0.0,  # holding B all the way to the place
-                ),
-                PlanReply,
-                timeout,
-            )
-            return pick, place_plan, T_B
+            carry_plan = carry_request(pick.trajectory.positions[-1], T_B @ G, approach, carried, clouds["A"])
+            carry = call(session, keys.verb("planner", "plan"), carry_plan, PlanReply, timeout)
+            place_plan = place_request(carry.trajectory.positions[-1], T_B @ G, approach, carried, clouds["A"], hangs)
+            place = call(session, keys.verb("planner", "plan"), place_plan, PlanReply, timeout)
+            return PickAndPlace(pick, carry, place, T_B, G, approach)
         except RndfError as exc:
             errors.append(f"{stage}: {exc.message}")
     counts = Counter(errors)  # why, over all pairs
@@ -301,11 +323,60 @@ def plan_pick_and_place(
     )
 
 
+LOCATE_MIN_FITNESS = 0.6  # fewer of the seen points registered: the view is not trusted
+# A mug held by its rim is located within 4.5-6 mm when tilted 85 deg in the hand (1-1.5 mm
+# upright; in-process, against the simulator's pose), and slips 2-56 mm on the grasp and lift:
+# a smaller shift seen than 8 mm is as likely the view's error as the mug's; one over 8 cm is
+# not trusted either
+LOCATE_SHIFT_M = (0.008, 0.08)
+
+
+def seen_place(T_B: np.ndarray, motion: np.ndarray, hand: np.ndarray) -> np.ndarray:
+    """The hand pose that puts B at T_B when B is seen to have made `motion` (from where it was
+    perceived on the table) with the hand at `hand`: B sits in the hand as seen, not as
+    grasped (T_B @ G when B moved with the hand from a grasp at G)."""
+    return T_B @ np.linalg.inv(motion) @ hand
+
+
 def _execute(session, plan: PlanReply, timeout: float) -> ExecuteReply:
     done = call(session, keys.verb("planner", "execute"), ExecuteRequest(plan.trajectory), ExecuteReply, timeout * 3)
     if not done.ok:
         raise Internal(done.message)
     return done
+
+
+def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, timeout: float, hangs: bool) -> None:
+    """B held: carried to the pre-place, looked at there (`perception/locate`: held by friction,
+    it may have turned or slid in the fingers on the lift and the carry), then set in place from
+    where it is seen, not where it was grasped. A view that is not trusted, or a corrected place
+    the arm cannot reach in straight lines, leaves the place as planned."""
+    G, T_B = plan.G, plan.T_B
+    hand = _offset(T_B @ G, plan.approach * APPROACH_M).matrix  # the hand at the pre-place
+    at_pre_place = ep.run("carry", lambda: _execute(session, plan.carry, timeout))
+    expected = hand @ np.linalg.inv(G)  # B's motion, had it moved with the hand
+    frames = call(session, keys.verb("sim", "capture"), CaptureRequest(cameras=4), CaptureReply, timeout)
+    try:
+        request = LocateRequest(frames.frames, clouds["B"], Pose(expected))
+        seen = ep.run("locate", lambda: call(session, keys.verb("perception", "locate"), request, LocateReply, timeout))
+    except NotFound:
+        seen = None  # B not near the hand: the judge will tell where it is
+    final = plan.place
+    if seen is not None:
+        moved = transform_points(seen.motion.matrix, clouds["B"]) - transform_points(expected, clouds["B"])
+        shift = float(np.linalg.norm(moved, axis=1).max())
+        ep.in_hand = {"fitness": round(seen.fitness, 3), "rmse_mm": round(seen.rmse_m * 1e3, 2), "shift_mm": round(shift * 1e3, 1)}
+        if ep.recording is not None:
+            ep.recording.cloud("B_in_hand", seen.cloud)
+        if seen.fitness >= LOCATE_MIN_FITNESS and LOCATE_SHIFT_M[0] <= shift <= LOCATE_SHIFT_M[1]:
+            place = seen_place(T_B, seen.motion.matrix, hand)
+            held = _in_hand(hand, transform_points(seen.motion.matrix, clouds["B"]))
+            request = place_request(at_pre_place.final_positions, place, plan.approach, held, clouds["A"], hangs)
+            try:
+                final = call(session, keys.verb("planner", "plan"), request, PlanReply, timeout)
+            except NotFound:
+                pass  # out of the arm's straight reach: the place as planned
+            ep.in_hand["corrected"] = final is not plan.place
+    ep.run("place", lambda: _execute(session, final, timeout))
 
 
 def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording: EpisodeRecording | None = None) -> Episode:
@@ -343,15 +414,15 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording:
             ),
         )
         state = call(session, keys.verb("sim", "robot_state"), RobotStateRequest(), RobotStateReply, timeout)
-        pick, place, T_B = ep.run(
+        plan = ep.run(
             "plan", lambda: plan_pick_and_place(session, state.positions, grasps.grasps, places, seg.clouds, timeout, rel.hangs_on_peg)
         )
-        ep.T_B = T_B.tolist()
+        ep.T_B = plan.T_B.tolist()
         if recording is not None:
             for k, g in enumerate(grasps.grasps[:5]):
                 recording.pose(f"grasps/{k}", g.pose.matrix)
-        for name, plan in (("pick", pick), ("place", place)):
-            ep.run(name, lambda plan=plan: _execute(session, plan, timeout))
+        ep.run("pick", lambda: _execute(session, plan.pick, timeout))
+        carry_and_place(ep, session, plan, seg.clouds, timeout, rel.hangs_on_peg)
         verdict = ep.run("judge", lambda: call(session, keys.verb("sim", "judge"), JudgeRequest(task), JudgeReply, timeout))
         ep.success = verdict.success
         ep.reason = verdict.reason
@@ -364,7 +435,7 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording:
 def summarise(episodes: list[Episode]) -> dict:
     """Per stage: the fraction of episodes that got through it (of those that reached it)."""
     out: dict = {"episodes": len(episodes), "success_rate": float(np.mean([e.success for e in episodes]))}
-    for stage in ("perception", "solve", "grasp", "plan", "pick", "place"):
+    for stage in ("perception", "solve", "grasp", "plan", "pick", "carry", "locate", "place"):
         reached = [st for e in episodes for st in e.stages if st["stage"] == stage]
         out[f"{stage}_ok"] = f"{sum(st['ok'] for st in reached)}/{len(reached)}"
     out["failures"] = sorted({e.reason for e in episodes if not e.success})

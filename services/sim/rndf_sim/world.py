@@ -302,13 +302,17 @@ class World:
     def capture(
         self, n_cameras: int = 4, depth_noise_m: float = 0.0, rng: np.random.Generator | None = None
     ) -> list[tuple[Camera, np.ndarray, np.ndarray]]:
-        """Render the first `n_cameras` cameras; optional Gaussian depth noise."""
+        """Render the first `n_cameras` cameras; optional Gaussian depth noise. The robot's own
+        pixels carry no depth: a robot filters itself out of its cameras' images (rendering its
+        model at its joint state, as a URDF self-filter does), and this is the same cut."""
         if not 1 <= n_cameras <= len(self.cameras):
             raise ValueError(f"cameras: must be between 1 and {len(self.cameras)}, got {n_cameras}")
         rng = rng or np.random.default_rng(0)
         frames = []
         for cam in self.cameras[:n_cameras]:
             depth, seg = self.render(cam)
+            if self.robot is not None:
+                depth[seg == self.robot] = np.inf
             if depth_noise_m > 0:
                 depth = depth + rng.normal(0, depth_noise_m, depth.shape).astype(np.float32)
             frames.append((cam, depth, seg))

@@ -270,8 +270,80 @@ def test_the_open_hand_backs_out_of_a_hang_along_its_own_axis(monkeypatch):
     for hangs in (True, False):
         requests.clear()
         demo.plan_pick_and_place(None, np.zeros(7), [Grasp(Pose(G), 0.04, 1.0)], [np.eye(4)], clouds, 1.0, hangs)
-        pre_place, at_place, _, after = (pose.matrix for pose in requests[1].waypoints)
+        _, carry, place = requests
+        pre_place, at_place, _, after = (pose.matrix for pose in place.waypoints)
         np.testing.assert_allclose(pre_place[:3, 3] - at_place[:3, 3], [0.0, 0.0, demo.APPROACH_M], atol=1e-12)  # in from above
+        np.testing.assert_allclose(carry.waypoints[0].matrix, pre_place, atol=1e-12)  # carried to where the place starts
         out = [0.0, -demo.APPROACH_M, 0.0] if hangs else [0.0, 0.0, demo.APPROACH_M]  # along the hand's -z, or back up
         np.testing.assert_allclose(after[:3, 3] - at_place[:3, 3], out, atol=1e-12)
-        assert requests[1].gripper[-2:] == [0.08, 0.08], "open before backing out"
+        assert place.gripper[-2:] == [0.08, 0.08], "open before backing out"
+        assert carry.gripper_start == place.gripper_start == 0.0, "held all the way"
+
+
+
+def _held_bowl():
+    """A top-down grasp of B and a place 35 cm over, from above: (G, T_B, the hand at the pre-place)."""
+    import rndf_sim.demo as demo
+
+    G = np.eye(4)
+    G[:3, :3] = Rotation.from_euler("x", 180, degrees=True).as_matrix()
+    G[:3, 3] = [0.5, -0.2, 0.75]
+    T_B = np.eye(4)
+    T_B[:3, 3] = [0.0, 0.35, 0.05]
+    return G, T_B, demo._offset(T_B @ G, np.array([0.0, 0.0, demo.APPROACH_M])).matrix
+
+
+def _final_place(monkeypatch, located):
+    """carry_and_place against scripted services, perception/locate answering `located` (B's
+    motion, or None: not seen) -> (the place trajectory executed last, the plan requests made
+    after the pick, the episode)."""
+    import rndf_sim.demo as demo
+    from rndf_protocol import NotFound
+    from rndf_protocol.messages import CaptureReply, ExecuteReply, LocateReply, PlanReply, Trajectory
+
+    plans, executed = [], []
+
+    def scripted(session, key, request, reply_type, timeout):
+        if key.endswith("locate"):
+            if located is None:
+                raise NotFound("no object near where it was expected")
+            return LocateReply(Pose(located), 0.95, 0.001, np.zeros((1, 3), np.float32))
+        if key.endswith("capture"):
+            return CaptureReply([], {})
+        if key.endswith("execute"):
+            executed.append(request.trajectory)
+            return ExecuteReply(True, "ok", np.zeros(7))
+        plans.append(request)
+        return PlanReply(Trajectory(np.ones(1), np.zeros((1, 7)), np.zeros(1)), {})
+
+    def planned(t: float) -> PlanReply:
+        return PlanReply(Trajectory(np.full(1, t), np.zeros((1, 7)), np.zeros(1)), {})
+
+    monkeypatch.setattr(demo, "call", scripted)
+    G, T_B, _ = _held_bowl()
+    clouds = {"A": np.full((20, 3), 5.0), "B": np.random.default_rng(0).normal([0.5, -0.2, 0.7], 0.02, (80, 3))}
+    ep = demo.Episode("bowl_on_mug", 0)
+    plan = demo.PickAndPlace(planned(2.0), planned(3.0), planned(4.0), T_B, G, np.array([0.0, 0.0, 1.0]))
+    demo.carry_and_place(ep, None, plan, clouds, 1.0, hangs=False)
+    assert [t.times[0] for t in executed[:1]] == [3.0], "the carry is executed as planned"
+    return executed[-1], plans, ep
+
+
+def test_the_place_follows_where_the_held_object_is_seen(monkeypatch):
+    """B slid 1 cm and turned 8 deg in the fingers on the way: the hand goes where B, as seen,
+    ends at T_B, in straight lines from the pre-place. Seen where it was grasped, or not seen, the
+    place planned before the pick is carried out."""
+    G, T_B, hand = _held_bowl()
+    with_hand = hand @ np.linalg.inv(G)  # B's motion had it not moved in the fingers
+    centre = transform_points(with_hand, np.array([[0.5, -0.2, 0.7]]))[0]  # B's middle, carried
+    slip = np.eye(4)
+    slip[:3, :3] = Rotation.from_euler("z", 8, degrees=True).as_matrix()
+    slip[:3, 3] = centre - slip[:3, :3] @ centre + [0.01, 0.0, -0.004]
+    executed, (request,), ep = _final_place(monkeypatch, slip @ with_hand)
+    place = request.waypoints[1].matrix
+    np.testing.assert_allclose(place @ np.linalg.inv(hand) @ slip @ with_hand, T_B, atol=1e-9)  # B, as held, at T_B
+    assert ep.in_hand["corrected"] and ep.in_hand["shift_mm"] > 10 and executed.times[0] == 1.0
+    assert request.linear == [True, True, True, True], "from the pre-place, every segment is straight"
+    for located in (with_hand, None):  # where it was grasped, or not seen
+        executed, plans, ep = _final_place(monkeypatch, located)
+        assert plans == [] and executed.times[0] == 4.0 and not ep.in_hand.get("corrected")

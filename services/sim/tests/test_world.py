@@ -12,7 +12,7 @@ from rndf_protocol.messages import CaptureRequest, ObjectSpec, Pose, ResetReques
 from rndf_sim.cameras import backproject, raycast_points
 from rndf_sim.core import SimCore
 from rndf_sim.objects import CATEGORIES, make_object
-from rndf_sim.world import World
+from rndf_sim.world import HOME, World
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +94,6 @@ def test_a_grasped_bottle_stays_where_the_hand_closed_on_it(world):
     from rndf_planner.core import PlannerCore
     from rndf_protocol.messages import GraspRequest
     from rndf_sim.demo import pick_request
-    from rndf_sim.world import HOME
 
     world.clear()
     world.reset_robot(HOME, 0.08)
@@ -106,3 +105,18 @@ def test_a_grasped_bottle_stays_where_the_hand_closed_on_it(world):
     planned = np.linalg.inv(G) @ T0  # the bottle in the hand, had it not moved on closing
     held = np.linalg.inv(world.tcp_pose()) @ world.pose("B")
     assert abs(held[1, 3] - planned[1, 3]) < 0.005, f"moved {1000 * (held[1, 3] - planned[1, 3]):.0f} mm along the closing axis"
+
+
+def test_the_robot_is_filtered_out_of_its_own_cameras(world):
+    """With the arm reaching over the table, its pixels carry no depth (as a URDF self-filter
+    would leave them), so nothing of the arm is taken for an object."""
+    world.clear()
+    world.reset_robot([0.0, 0.4, 0.0, -1.6, 0.0, 2.0, 0.785], 0.08)  # the hand over the table's middle
+    try:
+        frames = world.capture(4)
+        robot_pixels = sum(int((seg == world.robot).sum()) for _, _, seg in frames)
+        assert robot_pixels > 1000, "the arm is not in view: the test shows nothing"
+        assert all(np.all(np.isinf(depth[seg == world.robot])) for _, depth, seg in frames)
+        assert np.isfinite(frames[0][1][frames[0][2] != world.robot]).any()
+    finally:
+        world.reset_robot(HOME, 0.08)
