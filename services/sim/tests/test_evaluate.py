@@ -280,7 +280,6 @@ def test_the_open_hand_backs_out_of_a_hang_along_its_own_axis(monkeypatch):
         assert carry.gripper_start == place.gripper_start == 0.0, "held all the way"
 
 
-
 def _held_bowl():
     """A top-down grasp of B and a place 35 cm over, from above: (G, T_B, the hand at the pre-place)."""
     import rndf_sim.demo as demo
