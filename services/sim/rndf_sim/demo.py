@@ -106,6 +106,7 @@ def scene(task: str, seed: int) -> ResetRequest:
     return ResetRequest(objects, seed)
 
 
+RESET_TIMEOUT_S = 300.0
 APPROACH_M = 0.10  # pre-grasp / pre-place offset, then a straight final approach
 LIFT_M = 0.15
 GRASPS_TRIED = 30
@@ -384,7 +385,9 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording:
     rel = relation(task)
     cat_a, cat_b = rel.category_A, rel.category_B
     try:
-        ep.run("scene", lambda: call(session, keys.verb("sim", "reset"), scene(task, seed), ResetReply, timeout))
+        # a first reset of an instance decomposes its collision hulls (10-30 s, over 60 s on a
+        # loaded machine: 7 of 20 bowl episodes timed out beside an eval), cached from then on
+        ep.run("scene", lambda: call(session, keys.verb("sim", "reset"), scene(task, seed), ResetReply, RESET_TIMEOUT_S))
         frames = ep.run("capture", lambda: call(session, keys.verb("sim", "capture"), CaptureRequest(cameras=4), CaptureReply, timeout))
         seg = ep.run(
             "perception",
