@@ -252,9 +252,14 @@ def pick_request(start: np.ndarray, G: np.ndarray, obstacles: np.ndarray | None 
     return PlanRequest(start, [pre_grasp, Pose(G), Pose(G), lifted], obstacles, [False, True, True, True], [0.08, 0.08, 0.0, 0.0])
 
 
+def _pre_place(place: np.ndarray, approach: np.ndarray) -> Pose:
+    """The hand at `place` backed off along `approach`: where the straight way in starts."""
+    return _offset(place, approach * APPROACH_M)
+
+
 def carry_request(start: np.ndarray, place: np.ndarray, approach: np.ndarray, carried: np.ndarray, obstacles: np.ndarray) -> PlanRequest:
-    """Holding B, to the pre-place pose: the hand at `place` backed off along `approach`."""
-    return PlanRequest(start, [_offset(place, approach * APPROACH_M)], obstacles, [False], [0.0], carried, gripper_start=0.0)
+    """Holding B, to the pre-place pose."""
+    return PlanRequest(start, [_pre_place(place, approach)], obstacles, [False], [0.0], carried, gripper_start=0.0)
 
 
 def place_request(
@@ -262,7 +267,7 @@ def place_request(
 ) -> PlanRequest:
     """From the pre-place (the hand there, or within a few mm of it), straight to it, straight
     in along `approach`, open, straight back out."""
-    pre_place = _offset(place, approach * APPROACH_M)
+    pre_place = _pre_place(place, approach)
     # after the release the open hand goes back to the pre-place, but from a hang it backs
     # out of the grasp along its own axis: back along the peg it dragged the rim along
     # with the fingers round it (for a bottle held from the side, backing out along the
@@ -277,11 +282,6 @@ def place_request(
         carried,
         gripper_start=0.0,  # holding B all the way to the place
     )
-
-
-def _in_hand(hand: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """World points in the frame of a hand at `hand`."""
-    return (points - hand[:3, 3]) @ hand[:3, :3]
 
 
 @dataclass
@@ -305,16 +305,16 @@ def plan_pick_and_place(
     for k, g in by_place_approach(grasps, places):
         T_B, approach = places[k], approaches[k]
         G = g.pose.matrix
-        carried = _in_hand(G, clouds["B"])
+        place = T_B @ G
+        carried = transform_points(np.linalg.inv(G), clouds["B"])  # in the hand's frame
         stage = "pick"
         try:
             pick = call(session, keys.verb("planner", "plan"), pick_request(start, G, clouds["A"]), PlanReply, timeout)
             stage = "place"
-            carry_plan = carry_request(pick.trajectory.positions[-1], T_B @ G, approach, carried, clouds["A"])
+            carry_plan = carry_request(pick.trajectory.positions[-1], place, approach, carried, clouds["A"])
             carry = call(session, keys.verb("planner", "plan"), carry_plan, PlanReply, timeout)
-            place_plan = place_request(carry.trajectory.positions[-1], T_B @ G, approach, carried, clouds["A"], hangs)
-            place = call(session, keys.verb("planner", "plan"), place_plan, PlanReply, timeout)
-            return PickAndPlace(pick, carry, place, T_B, G, approach)
+            place_plan = place_request(carry.trajectory.positions[-1], place, approach, carried, clouds["A"], hangs)
+            return PickAndPlace(pick, carry, call(session, keys.verb("planner", "plan"), place_plan, PlanReply, timeout), T_B, G, approach)
         except RndfError as exc:
             errors.append(f"{stage}: {exc.message}")
     counts = Counter(errors)  # why, over all pairs
@@ -352,7 +352,7 @@ def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, time
     where it is seen, not where it was grasped. A view that is not trusted, or a corrected place
     the arm cannot reach in straight lines, leaves the place as planned."""
     G, T_B = plan.G, plan.T_B
-    hand = _offset(T_B @ G, plan.approach * APPROACH_M).matrix  # the hand at the pre-place
+    hand = _pre_place(T_B @ G, plan.approach).matrix  # where the carry left the hand
     at_pre_place = ep.run("carry", lambda: _execute(session, plan.carry, timeout))
     expected = hand @ np.linalg.inv(G)  # B's motion, had it moved with the hand
     frames = call(session, keys.verb("sim", "capture"), CaptureRequest(cameras=4), CaptureReply, timeout)
@@ -370,7 +370,7 @@ def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, time
             ep.recording.cloud("B_in_hand", seen.cloud)
         if seen.fitness >= LOCATE_MIN_FITNESS and LOCATE_SHIFT_M[0] <= shift <= LOCATE_SHIFT_M[1]:
             place = seen_place(T_B, seen.motion.matrix, hand)
-            held = _in_hand(hand, transform_points(seen.motion.matrix, clouds["B"]))
+            held = transform_points(np.linalg.inv(hand) @ seen.motion.matrix, clouds["B"])  # in the hand's frame
             request = place_request(at_pre_place.final_positions, place, plan.approach, held, clouds["A"], hangs)
             try:
                 final = call(session, keys.verb("planner", "plan"), request, PlanReply, timeout)
