@@ -24,14 +24,15 @@ up: setup
 
 # Regenerate every figure in docs/RESULTS.md (long: a few hours on 2 cores; `rndf eval --all`
 # without --force resumes an interrupted run).
-TASKS := mug_on_rack bowl_on_mug bottle_in_container
 results: setup
 	$(VENV)/bin/rndf report ndf --save docs/results/ndf.json
 	$(VENV)/bin/rndf report localize --problems 4 --save docs/results/localize.json
 	$(VENV)/bin/rndf eval-grasp --trials 10 --save docs/results/grasp.json
 	$(VENV)/bin/rndf eval --all --force --trials 20
 
-# Re-teach the shipped tasks (after the NDF weights change).
+# Re-teach the shipped tasks (after the NDF weights or the encoding change); the rack's pair
+# energy trains 1000 steps (docs/DESIGN.md "Solver"), the others the service's 300.
 tasks: setup
-	for t in $(TASKS); do $(VENV)/bin/rndf teach --demos services/solver/rndf_solver/demos/$$t --out services/solver/rndf_solver/tasks || exit 1; done
+	$(VENV)/bin/rndf teach --demos services/solver/rndf_solver/demos/mug_on_rack --energy-steps 1000 --out services/solver/rndf_solver/tasks
+	for t in bowl_on_mug bottle_in_container; do $(VENV)/bin/rndf teach --demos services/solver/rndf_solver/demos/$$t --out services/solver/rndf_solver/tasks || exit 1; done
 	$(VENV)/bin/rndf teach --demos services/solver/rndf_solver/demos/bowl_on_mug --upright-role A --out services/solver/rndf_solver/tasks

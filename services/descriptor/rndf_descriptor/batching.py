@@ -1,5 +1,6 @@
 """Micro-batching: concurrent encode/descriptor requests that arrive within a short wait run as
-one forward pass (clouds are all density-normalised to the same size, so they stack)."""
+one forward pass (clouds are all density-normalised to the same size, and every job of a service
+has as many latent hypotheses, so they stack)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,8 @@ from rndf_descriptor.model import NDF, Latent
 @dataclass
 class _Job:
     model: NDF
-    cloud: Tensor  # (1, P, 3)
+    hypotheses: Tensor  # (K, P, 3): `density.cloud_hypotheses`
+    fit_points: Tensor  # (M, 3)
     queries: Tensor | None  # (1, T, 3) or None for encode only
     future: Future
 
@@ -31,8 +33,8 @@ class Batcher:
         self.largest_batch = 0
         threading.Thread(target=self._loop, daemon=True, name="ndf-batcher").start()
 
-    def submit(self, model: NDF, cloud: Tensor, queries: Tensor | None = None) -> tuple[Latent, Tensor | None]:
-        job = _Job(model, cloud, queries, Future())
+    def submit(self, model: NDF, hypotheses: Tensor, fit_points: Tensor, queries: Tensor | None = None) -> tuple[Latent, Tensor | None]:
+        job = _Job(model, hypotheses, fit_points, queries, Future())
         self._jobs.put(job)
         return job.future.result()
 
@@ -51,7 +53,7 @@ class Batcher:
     def _run(self, jobs: list[_Job]) -> None:
         try:
             model = jobs[0].model
-            latent = model.encode(torch.cat([j.cloud for j in jobs]))
+            latent = model.encode_best(torch.stack([j.hypotheses for j in jobs]), torch.stack([j.fit_points for j in jobs]))
             self.batches_run += 1
             self.largest_batch = max(self.largest_batch, len(jobs))
             with_q = [i for i, j in enumerate(jobs) if j.queries is not None]

@@ -13,11 +13,14 @@ class DescriptorConfig(ServiceConfig):
     weights: str = ""  # a .safetensors path; empty = every file shipped in rndf_descriptor/weights/
     threads: int = 2
     min_points: int = 32  # fewer points than this cannot describe a shape
+    # each cloud encoded from this many subsets, the latent that fits the cloud best kept (1: the
+    # whole cloud only); docs/DESIGN.md "Descriptor model"
+    latent_hypotheses: int = 4
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"DescriptorConfig.device: must be auto, cpu or cuda, got {self.device!r}")
-        for name in ("threads", "min_points"):
+        for name in ("threads", "min_points", "latent_hypotheses"):
             if getattr(self, name) < 1:
                 raise ValueError(f"DescriptorConfig.{name}: must be at least 1, got {getattr(self, name)}")

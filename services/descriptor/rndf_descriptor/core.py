@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from rndf_descriptor.batching import Batcher
-from rndf_descriptor.density import normalize_density
+from rndf_descriptor.density import cloud_hypotheses
 from rndf_descriptor.energy import EnergyConfig, PairEnergy, Term, refine, train_energy
 from rndf_descriptor.localize import LocalizeConfig, localize
 from rndf_descriptor.model import NDF, Latent
@@ -59,8 +59,13 @@ class DescriptorCore:
         min_points: int = 32,
         search: LocalizeConfig = LocalizeConfig(),
         energy: EnergyConfig = EnergyConfig(),
+        latent_hypotheses: int = 4,
     ) -> None:
+        if latent_hypotheses < 1:
+            raise ValueError(f"latent_hypotheses: must be at least 1, got {latent_hypotheses}")
         self.device = resolve_device(device)
+        # each cloud is encoded from this many subsets and the best-fitting latent kept
+        self.latent_hypotheses = latent_hypotheses
         self.search = search
         self.energy = energy
         self.batcher = Batcher()
@@ -94,9 +99,11 @@ class DescriptorCore:
             raise InvalidArgument(f"{name}: the cloud spans {extent:.4f} m; expected one object in metres (1 mm - 2 m)")
         return points
 
-    def prepare(self, points: np.ndarray, model: NDF) -> torch.Tensor:
-        """Validate and density-normalise one cloud as `model` was trained -> (1, P, 3) tensor on the device."""
-        return torch.from_numpy(normalize_density(self.check(points), model.input_points))[None].to(self.device)
+    def prepare(self, points: np.ndarray, model: NDF) -> tuple[torch.Tensor, torch.Tensor]:
+        """Validate one cloud and density-normalise it as `model` was trained -> its latent
+        hypotheses (K, P, 3) and the points that score them (M, 3), on the device."""
+        hypotheses, fit_points = cloud_hypotheses(self.check(points), model.input_points, self.latent_hypotheses)
+        return torch.from_numpy(hypotheses).to(self.device), torch.from_numpy(fit_points).to(self.device)
 
     def latent(self, category: str, points: np.ndarray, queries: np.ndarray | None = None) -> tuple[NDF, Latent, torch.Tensor | None, str]:
         """Encode (and describe `queries`), batched with concurrent callers; a cloud encoded
@@ -114,7 +121,7 @@ class DescriptorCore:
                 return model, latent, None, version
             with torch.no_grad():
                 return model, latent, model.descriptors(latent, q), version
-        latent, desc = self.batcher.submit(model, self.prepare(points, model), q)
+        latent, desc = self.batcher.submit(model, *self.prepare(points, model), q)
         with self._latents_lock:
             self._latents[key] = latent
             while len(self._latents) > LATENT_CACHE:
@@ -167,7 +174,7 @@ class DescriptorCore:
             for i, d in enumerate(req.demos)
         ]
         cfg = replace(self.energy, seed=req.seed, **({"train_steps": req.steps} if req.steps else {}))
-        energy, figures = train_energy(model_A, model_B, pairs, cfg)
+        energy, figures = train_energy(model_A, model_B, pairs, cfg, self.latent_hypotheses)
         return EnergyTrainReply(energy.flat(), cfg.hidden, figures, pair_version(version_A, version_B))
 
     def refine(self, req: RefineRequest) -> RefineReply:

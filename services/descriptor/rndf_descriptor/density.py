@@ -13,6 +13,8 @@ import numpy as np
 import open3d as o3d
 
 DEFAULT_POINTS = 256
+FIT_POINTS = 512  # points of a cloud at which its latent hypotheses are scored (`NDF.encode_best`)
+HYPOTHESIS_KEEP = 0.5  # fraction of a cloud's points each further hypothesis is drawn from
 
 
 def normalize_density(points: np.ndarray, n_points: int = DEFAULT_POINTS, seed: int = 0) -> np.ndarray:
@@ -25,3 +27,17 @@ def normalize_density(points: np.ndarray, n_points: int = DEFAULT_POINTS, seed: 
         rng = np.random.default_rng(seed)
         out = np.concatenate([out, out[rng.choice(len(out), n_points - len(out))]])
     return out
+
+
+def cloud_hypotheses(points: np.ndarray, n_points: int, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) -> (count, n_points, 3) encoder inputs and (FIT_POINTS, 3) points to score them at:
+    the whole cloud density-normalised, then count - 1 random subsets (HYPOTHESIS_KEEP of its
+    points each) density-normalised. The subsets are chosen by point index with a fixed seed, so
+    the same cloud always gives the same hypotheses and a moved cloud the moved ones. With one
+    hypothesis there is nothing to score: no fit points."""
+    points = np.asarray(points, np.float32)
+    rng = np.random.default_rng(0)
+    subsets = [points] + [points[rng.random(len(points)) < HYPOTHESIS_KEEP] for _ in range(count - 1)]
+    hypotheses = np.stack([normalize_density(s if len(s) >= 3 else points, n_points) for s in subsets])
+    fit_points = normalize_density(points, FIT_POINTS, seed=1) if count > 1 else np.zeros((0, 3), np.float32)
+    return hypotheses, fit_points

@@ -32,7 +32,7 @@ import torch
 from scipy.spatial.transform import Rotation
 from torch import Tensor, nn
 
-from rndf_descriptor.density import normalize_density
+from rndf_descriptor.density import cloud_hypotheses, normalize_density
 from rndf_descriptor.localize import _skew_exp
 from rndf_descriptor.model import NDF, Latent
 
@@ -197,8 +197,10 @@ def _device(model: NDF) -> torch.device:
     return next(model.parameters()).device
 
 
-def _encode(model: NDF, cloud: np.ndarray) -> Latent:
-    return model.encode(torch.from_numpy(normalize_density(cloud, model.input_points))[None].to(_device(model)))
+def _encode(model: NDF, cloud: np.ndarray, hypotheses: int) -> Latent:
+    """As the descriptor service encodes a cloud (`DescriptorCore.prepare`, `NDF.encode_best`)."""
+    inputs, fit_points = (torch.from_numpy(a)[None].to(_device(model)) for a in cloud_hypotheses(cloud, model.input_points, hypotheses))
+    return model.encode_best(inputs, fit_points)
 
 
 RANKING_ANGLES_DEG = (0.0, 15.0, 45.0, 180.0)  # how far the ranked poses are turned: truth, near, tilted, any
@@ -231,7 +233,7 @@ def _ranking_agreement(energies: Tensor, ranked: Tensor) -> float:
 
 
 def train_energy(
-    model_A: NDF, model_B: NDF, pairs: list[tuple[np.ndarray, np.ndarray]], cfg: EnergyConfig = EnergyConfig()
+    model_A: NDF, model_B: NDF, pairs: list[tuple[np.ndarray, np.ndarray]], cfg: EnergyConfig = EnergyConfig(), hypotheses: int = 1
 ) -> tuple[PairEnergy, dict[str, float]]:
     """pairs: (cloud A, cloud B in its demonstrated final pose), same frame. -> energy, figures
     (Chamfer to the demonstrated cloud before and after refinement, on fresh perturbations of
@@ -247,8 +249,8 @@ def train_energy(
 
     def encoded(A: np.ndarray, B: np.ndarray, rng: np.random.Generator) -> tuple[Term, Tensor]:
         with torch.no_grad():
-            latent_A = _encode(model_A, A)
-            latent_B = _encode(model_B, B)
+            latent_A = _encode(model_A, A, hypotheses)
+            latent_B = _encode(model_B, B, hypotheses)
             pts_B = torch.from_numpy(normalize_density(B, cfg.points, seed=int(rng.integers(2**31)))).to(_device(model_B))
             desc_B = model_B.descriptors(latent_B, pts_B[None])[0]
         return Term(model_A, latent_A, energy, desc_B), pts_B

@@ -17,7 +17,7 @@ from rndf_protocol.transport import run_service
 def main(argv: list[str] | None = None) -> None:
     cfg = load_service_config(DescriptorConfig, "descriptor", Path(__file__).with_name("config.toml"), argv)
     torch.set_num_threads(cfg.threads)
-    core = DescriptorCore(cfg.weights, cfg.device, cfg.min_points)
+    core = DescriptorCore(cfg.weights, cfg.device, cfg.min_points, latent_hypotheses=cfg.latent_hypotheses)
     verbs = {
         "encode": (EncodeRequest, core.encode),
         "descriptors": (DescriptorsRequest, core.descriptors),

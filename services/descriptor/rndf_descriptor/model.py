@@ -178,6 +178,24 @@ class NDF(nn.Module):
         centre = points.mean(1)
         return Latent(self.encoder((points - centre[:, None]) * self.cfg.coord_scale), centre)
 
+    def encode_best(self, hypotheses: Tensor, fit_points: Tensor, margin: float = 0.15) -> Latent:
+        """hypotheses (B, K, P, 3): the whole cloud then K - 1 subsets of it, density-normalised,
+        for each of B clouds (`density.cloud_hypotheses`); fit_points (B, M, 3): points of the
+        same clouds -> per cloud, the whole cloud's latent unless a subset's surface passes
+        closer to its points (mean |SDF| at fit_points) by more than `margin`. A cloud that
+        leaves a shape ambiguous (an upright mug seen from 27 deg shows neither floor nor base)
+        is sometimes completed wrongly, e.g. upside down, and such a completion fits the cloud's
+        own points clearly worse than a right one from a subset (docs/DESIGN.md)."""
+        B, K = hypotheses.shape[:2]
+        latent = self.encode(hypotheses.flatten(0, 1))
+        if K == 1:
+            return latent
+        residual = self.sdf(latent, fit_points.repeat_interleave(K, 0)).abs().mean(-1).view(B, K)
+        best = residual.argmin(1)
+        best = torch.where(residual.gather(1, best[:, None])[:, 0] < (1 - margin) * residual[:, 0], best, 0)
+        pick = best + torch.arange(B, device=residual.device) * K
+        return Latent(latent.z[pick], latent.centre[pick])
+
     def _local(self, latent: Latent, queries: Tensor) -> Tensor:
         return (queries - latent.centre[:, None]) * self.cfg.coord_scale
 

@@ -82,7 +82,7 @@ def test_collision_term_moves_B_off_A(core, bowl_on_mug):
     sunk = demo.T_B.matrix.copy()
     sunk[2, 3] -= 0.02  # the bowl 2 cm down into the mug's walls
     model, _ = core.model(cats["A"])
-    latent = model.encode(core.prepare(demo.cloud_A, model))
+    _, latent, _, _ = core.latent(cats["A"], demo.cloud_A)
 
     def in_clearance(T: np.ndarray) -> float:
         pts = torch.as_tensor(demo.cloud_B @ T[:3, :3].T + T[:3, 3], dtype=torch.float32)[None]
@@ -138,11 +138,11 @@ def test_energies_compose_as_a_weighted_sum(core, fitted, bowl_on_mug):
     model_A, _ = core.model(cats["A"])
     model_B, _ = core.model(cats["B"])
     energy = PairEnergy.from_flat(model_A.cfg.descriptor_dim, fitted.hidden, fitted.parameters)
-    latents = [model_A.encode(core.prepare(d.cloud_A, model_A)) for d in demos[:2]]
+    latents = [core.latent(cats["A"], d.cloud_A)[1] for d in demos[:2]]
     final = _final(demos[0]) - [0.0, 0.0, 0.01]  # the bowl 1 cm down into the mug's rim
     nearest = np.argsort(cKDTree(demos[0].cloud_A).query(final)[0])[:64]
     pts = torch.from_numpy(final[nearest].astype(np.float32))
-    desc_B = model_B.descriptors(model_B.encode(core.prepare(_final(demos[0]), model_B)), pts[None])[0]
+    desc_B = model_B.descriptors(core.latent(cats["B"], _final(demos[0]))[1], pts[None])[0]
     one = [Term(model_A, latents[0], energy, desc_B)]
     two = [*one, Term(model_A, latents[1], energy, desc_B, weight=0.5)]
     with torch.no_grad():

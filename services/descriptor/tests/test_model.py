@@ -89,3 +89,32 @@ def test_too_few_points_are_padded_not_dropped():
 def test_config_errors_name_the_field():
     with pytest.raises(ValueError, match=r"NDFConfig\.latent"):
         NDFConfig(latent=0)
+
+
+@torch.no_grad()
+def test_encode_best_keeps_the_hypothesis_that_fits_the_cloud(model):
+    """The first hypothesis stands for the whole cloud: another one replaces it only when its
+    surface passes closer to the cloud's points by more than the margin, per cloud of a batch."""
+    mug = _mug_cloud()
+    other = normalize_density(np.random.default_rng(3).normal(0, 0.05, (2000, 3)), 256)
+    fit = torch.from_numpy(mug)[None].expand(2, -1, -1)
+    right, wrong = (model.encode(torch.from_numpy(c)[None]).z for c in (mug, other))
+    both = torch.from_numpy(np.stack([[other, mug], [mug, other]]))
+    torch.testing.assert_close(model.encode_best(both, fit, margin=0.0).z, right.expand(2, -1, -1))
+    torch.testing.assert_close(model.encode_best(both, fit, margin=1.0).z, torch.cat([wrong, right]))
+
+
+def test_cloud_hypotheses_move_with_the_cloud():
+    from rndf_descriptor.density import FIT_POINTS, cloud_hypotheses
+
+    cloud = render_cloud(make_object("mug", 1010).mesh, np.random.default_rng(0), 3, False)
+    hypotheses, fit = cloud_hypotheses(cloud, 256, 4)
+    assert hypotheses.shape == (4, 256, 3) and fit.shape == (FIT_POINTS, 3)
+    assert not np.allclose(hypotheses[0], hypotheses[1]), "the subsets differ from the whole cloud"
+    R, t = Rotation.from_euler("xyz", [0.4, -0.9, 2.2]).as_matrix(), np.array([0.3, -0.2, 0.5])
+    moved, moved_fit = cloud_hypotheses(cloud @ R.T + t, 256, 4)
+    np.testing.assert_allclose(moved, hypotheses @ R.T + t, atol=1e-5)
+    np.testing.assert_allclose(moved_fit, fit @ R.T + t, atol=1e-5)
+    single, none = cloud_hypotheses(cloud, 256, 1)
+    np.testing.assert_array_equal(single[0], hypotheses[0])
+    assert none.shape == (0, 3)
