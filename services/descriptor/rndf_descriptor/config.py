@@ -13,8 +13,8 @@ class DescriptorConfig(ServiceConfig):
     weights: str = ""  # a .safetensors path; empty = every file shipped in rndf_descriptor/weights/
     threads: int = 2
     min_points: int = 32  # fewer points than this cannot describe a shape
-    # each cloud encoded from this many subsets, the latent that fits the cloud best kept (1: the
-    # whole cloud only); docs/DESIGN.md "Descriptor model"
+    # each cloud encoded whole and from this many - 1 half-subsets; a subset's latent is kept
+    # only when it fits the cloud clearly better (1: the whole cloud only); docs/DESIGN.md "The NDF"
     latent_hypotheses: int = 4
 
     def __post_init__(self) -> None:

@@ -64,7 +64,7 @@ class DescriptorCore:
         if latent_hypotheses < 1:
             raise ValueError(f"latent_hypotheses: must be at least 1, got {latent_hypotheses}")
         self.device = resolve_device(device)
-        # each cloud is encoded from this many subsets and the best-fitting latent kept
+        # each cloud is encoded whole and from latent_hypotheses - 1 subsets (`NDF.encode_best`)
         self.latent_hypotheses = latent_hypotheses
         self.search = search
         self.energy = energy

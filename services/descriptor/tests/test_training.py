@@ -93,8 +93,14 @@ def test_the_trained_point_count_travels_with_the_weights(data, tmp_path, monkey
     model, meta = load_weights(tmp_path / "ndf.safetensors")
     assert model.input_points == 96 and meta["info"]["training"]["points"] == 96
     sizes = []
-    real = core_module.normalize_density
-    monkeypatch.setattr(core_module, "normalize_density", lambda p, n, **kw: sizes.append(n) or real(p, n, **kw))
+    real = core_module.cloud_hypotheses
+
+    def recorded(points, n_points, count):
+        hypotheses, fit_points = real(points, n_points, count)
+        sizes.append(hypotheses.shape[1])
+        return hypotheses, fit_points
+
+    monkeypatch.setattr(core_module, "cloud_hypotheses", recorded)
     cloud = np.random.default_rng(0).normal(0, 0.05, (500, 3))
     DescriptorCore(tmp_path / "ndf.safetensors", device="cpu").descriptors(DescriptorsRequest("bowl", cloud, cloud[:5]))
     assert sizes == [96], "the service normalises clouds to the model's own training size"
