@@ -191,8 +191,8 @@ class NDF(nn.Module):
         if K == 1:
             return latent
         residual = self.sdf(latent, fit_points.repeat_interleave(K, 0)).abs().mean(-1).view(B, K)
-        best = residual.argmin(1)
-        best = torch.where(residual.gather(1, best[:, None])[:, 0] < (1 - margin) * residual[:, 0], best, 0)
+        lowest, best = residual.min(1)
+        best = torch.where(lowest < (1 - margin) * residual[:, 0], best, 0)
         pick = best + torch.arange(B, device=residual.device) * K
         return Latent(latent.z[pick], latent.centre[pick])
 
