@@ -73,8 +73,10 @@ class PairEnergy(nn.Module):
 
     def forward(self, desc_A: Tensor, desc_B: Tensor) -> Tensor:
         """desc_A (S, M, D) at B's moved points, desc_B (M, D) -> (S,) energy."""
-        pair = torch.cat([desc_A, desc_B[None].expand_as(desc_A)], -1)
-        return self.net(pair)[..., 0].mean(-1)
+        # the first layer of [desc_A, desc_B] split by columns: B's part is the same for every pose
+        first, D = self.net[0], desc_A.shape[-1]
+        h = nn.functional.linear(desc_A, first.weight[:, :D]) + nn.functional.linear(desc_B, first.weight[:, D:], first.bias)
+        return self.net[1:](h)[..., 0].mean(-1)
 
     def flat(self) -> np.ndarray:
         return torch.nn.utils.parameters_to_vector(self.parameters()).detach().cpu().numpy().astype(np.float32)
@@ -127,24 +129,21 @@ def total_energy(terms: list[Term], points: Tensor, collision_weight: float) -> 
     S = points.shape[0]
     total = torch.zeros(S, device=points.device)
     for term in terms:
-        latent = term.latent.expand(S)
         if term.energy is not None:
-            total = total + term.weight * term.energy(term.model.descriptors(latent, points), term.desc_B)
+            total = total + term.weight * term.energy(term.model.descriptors(term.latent, points), term.desc_B)
         if collision_weight > 0:
             # thin walls make depth inside A tiny: penalise B's points within a clearance band
             # of A's surface instead (0: none in it, 1: all on or inside A)
-            closeness = (CLEARANCE_M - term.model.sdf(latent, points)).clamp_min(0.0) / CLEARANCE_M
+            closeness = (CLEARANCE_M - term.model.sdf(term.latent, points)).clamp_min(0.0) / CLEARANCE_M
             total = total + collision_weight * closeness.clamp_max(1.0).mean(-1)
     return total
 
 
 def penetration(terms: list[Term], points: Tensor) -> Tensor:
     """points (S, M, 3) of B -> (S,) the fraction of them deeper than PENETRATION_M inside any term's A."""
-    S = points.shape[0]
     inside = torch.zeros(points.shape[:2], dtype=torch.bool, device=points.device)
     for term in terms:
-        latent = term.latent.expand(S)
-        inside |= term.model.sdf(latent, points) < -PENETRATION_M
+        inside |= term.model.sdf(term.latent, points) < -PENETRATION_M
     return inside.float().mean(-1)
 
 

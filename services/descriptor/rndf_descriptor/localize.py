@@ -80,8 +80,7 @@ def _skew_exp(w: Tensor) -> Tensor:
 
 def _descriptor_loss(model: NDF, latent: Latent, points: Tensor, target: Tensor) -> Tensor:
     """points (S, T, 3), target (T, D) -> (S,) mean L1 descriptor distance."""
-    S = points.shape[0]
-    desc = model.descriptors(latent.expand(S), points)
+    desc = model.descriptors(latent, points)
     return (desc - target[None]).abs().sum(-1).mean(-1)
 
 
@@ -89,13 +88,12 @@ FD_STEP_M = 5e-4  # finite-difference step of the descriptor field's Jacobian (t
 
 
 def _field_and_jacobian(model: NDF, latent: Latent, points: Tensor) -> tuple[Tensor, Tensor]:
-    """points (S, T, 3) -> descriptors (S, T, D) and their Jacobian in the point (S, T, D, 3), by
-    forward differences: one batched forward pass, no graph."""
+    """points (S, T, 3) -> descriptors (S, T, D) and their Jacobian in the point, transposed
+    (S, T, 3, D), by forward differences: one batched forward pass, no graph."""
     S = points.shape[0]
     shifted = torch.cat([points] + [points + FD_STEP_M * torch.eye(3, device=points.device)[k] for k in range(3)])
-    expanded = latent.expand(4 * S)
-    desc = model.descriptors(expanded, shifted).view(4, S, *points.shape[1:2], -1)
-    return desc[0], torch.stack([(desc[k + 1] - desc[0]) / FD_STEP_M for k in range(3)], -1)
+    desc = model.descriptors(latent, shifted).view(4, S, *points.shape[1:2], -1)
+    return desc[0], ((desc[1:] - desc[0]) / FD_STEP_M).permute(1, 2, 0, 3).contiguous()
 
 
 @torch.no_grad()
@@ -106,6 +104,7 @@ def _polish(model: NDF, latent: Latent, X: Tensor, Z: Tensor, R: Tensor, t: Tens
     S = R.shape[0]
     damping = torch.full((S,), 1e-2, device=R.device)
     best_R, best_t, best_loss = R.clone(), t.clone(), torch.full((S,), float("inf"), device=R.device)
+    best_r = best_G = None  # residuals and Jacobian at each start's best pose
     for step_index in range(steps + 1):
         p = torch.einsum("sij,tj->sti", R, X) + t[:, None]
         f, G = _field_and_jacobian(model, latent, p)
@@ -114,23 +113,26 @@ def _polish(model: NDF, latent: Latent, X: Tensor, Z: Tensor, R: Tensor, t: Tens
         better = loss < best_loss
         damping = torch.where(better, damping / 3, damping * 4)
         best_R[better], best_t[better], best_loss[better] = R[better], t[better], loss[better]
+        if best_r is None:
+            best_r, best_G = r, G
+        else:
+            best_r[better], best_G[better] = r[better], G[better]
         if step_index == steps:
             break
         # from the best pose so far (a worse step is retaken with more damping)
         R, t = best_R.clone(), best_t.clone()
         p = torch.einsum("sij,tj->sti", R, X) + t[:, None]
-        if not bool(better.all()):
-            f, G = _field_and_jacobian(model, latent, p)
-            r = f - Z[None]
         c = p.mean(1, keepdim=True)
         q = p - c
         A = torch.zeros(*q.shape[:2], 3, 6, device=R.device)  # dp / (w, d)
         A[..., 0, 1], A[..., 0, 2], A[..., 1, 2] = q[..., 2], -q[..., 1], q[..., 0]
         A[..., 1, 0], A[..., 2, 0], A[..., 2, 1] = -q[..., 2], q[..., 1], -q[..., 0]
         A[..., :, 3:] = torch.eye(3, device=R.device)
-        J = G @ A  # (S, T, D, 6)
-        H = torch.einsum("stdk,stdl->skl", J, J)
-        g = torch.einsum("stdk,std->sk", J, r)
+        # J = G A per point; J^T J and J^T r through G's 3 x 3 Gram matrix, never forming the
+        # (S, T, D, 6) J
+        At = A.transpose(-1, -2)
+        H = (At @ (best_G @ best_G.transpose(-1, -2)) @ A).sum(1)
+        g = (At @ (best_G @ best_r[..., None]))[..., 0].sum(1)
         H = H + damping[:, None, None] * torch.diag_embed(torch.diagonal(H, dim1=1, dim2=2) + 1e-9)
         step = -torch.linalg.solve(H, g)
         turn = _skew_exp(step[:, :3])

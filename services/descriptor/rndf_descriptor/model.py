@@ -50,7 +50,10 @@ class VNLinear(nn.Module):
         self.weight = nn.Parameter(torch.randn(c_out, c_in) / c_in**0.5)
 
     def forward(self, x: Tensor) -> Tensor:  # (B, C_in, 3, ...) -> (B, C_out, 3, ...)
-        return torch.einsum("oi,bi...->bo...", self.weight, x)
+        # one bmm over the flattened trailing axes: an einsum permutes x and back, and `weight @ x`
+        # with a weight that requires grad takes a slower path even under no_grad (each ~4x slower)
+        flat = x.flatten(2)
+        return torch.bmm(self.weight.expand(x.shape[0], -1, -1), flat).view(x.shape[0], -1, *x.shape[2:])
 
 
 class VNLeakyReLU(nn.Module):
@@ -64,9 +67,10 @@ class VNLeakyReLU(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         d = self.direction(x)
         dot = (x * d).sum(2, keepdim=True)
-        d_sq = (d * d).sum(2, keepdim=True)
-        clipped = torch.where(dot >= 0, x, x - dot / (d_sq + EPS) * d)
-        return self.negative_slope * x + (1 - self.negative_slope) * clipped
+        d_sq = d.square().sum(2, keepdim=True)
+        # slope * x + (1 - slope) * (x with its part along d removed where dot < 0), with the
+        # coefficient formed on the 3x smaller reduced tensor
+        return torch.addcmul(x, dot.clamp_max(0) / (d_sq + EPS), d, value=self.negative_slope - 1)
 
 
 class VNLinearLeakyReLU(nn.Sequential):
@@ -138,10 +142,18 @@ class InvariantDecoder(nn.Module):
 
     def features(self, z: Tensor, queries: Tensor) -> list[Tensor]:
         """z (B, C, 3), queries (B, T, 3) centred -> per-layer activations, each (B, T, W)."""
-        qz = torch.einsum("btd,bcd->btc", queries, z)
-        z_inv = (z * self.z_dir(z)).sum(-1)[:, None].expand(-1, queries.shape[1], -1)
+        C = z.shape[1]
+        qz = torch.bmm(queries, z.transpose(1, 2))
         q_sq = (queries * queries).sum(-1, keepdim=True)
-        h = self.fc_in(torch.cat([q_sq, qz, z_inv], -1))
+        # fc_in of [q_sq, qz, z_inv] split by columns: the latent's own part is formed once per
+        # cloud, not once per query point
+        w = self.fc_in.weight
+        z_inv = (z * self.z_dir(z)).sum(-1)
+        h = (
+            q_sq * w[:, 0]
+            + nn.functional.linear(qz, w[:, 1 : 1 + C])
+            + nn.functional.linear(z_inv, w[:, 1 + C :], self.fc_in.bias)[:, None]
+        )
         acts = [h]
         for block in self.blocks:
             h = h + block(h)
@@ -158,10 +170,6 @@ class Latent:
 
     z: Tensor
     centre: Tensor
-
-    def expand(self, S: int) -> Latent:
-        """One encoded cloud (batch 1) as a batch of S views of it, to query S point sets at once."""
-        return Latent(self.z.expand(S, -1, -1), self.centre.expand(S, -1))
 
 
 class NDF(nn.Module):
@@ -196,19 +204,24 @@ class NDF(nn.Module):
         pick = best + torch.arange(B, device=residual.device) * K
         return Latent(latent.z[pick], latent.centre[pick])
 
-    def _local(self, latent: Latent, queries: Tensor) -> Tensor:
-        return (queries - latent.centre[:, None]) * self.cfg.coord_scale
+    def _activations(self, latent: Latent, queries: Tensor) -> list[Tensor]:
+        """queries (B, T, 3) metres -> the decoder's activations, each (B, T, W). A latent of batch
+        1 is shared by all B query sets (e.g. a search's starts): they run as one set of B * T."""
+        B, T = queries.shape[:2]
+        if latent.z.shape[0] == 1 and B > 1:
+            queries = queries.reshape(1, B * T, 3)
+        acts = self.decoder.features(latent.z, (queries - latent.centre[:, None]) * self.cfg.coord_scale)
+        return [a.view(B, T, -1) for a in acts]
 
     def sdf(self, latent: Latent, queries: Tensor) -> Tensor:
         """queries (B, T, 3) metres -> (B, T) signed distance in metres."""
-        acts = self.decoder.features(latent.z, self._local(latent, queries))
-        return self.decoder.sdf(acts) / self.cfg.coord_scale
+        return self.decoder.sdf(self._activations(latent, queries)) / self.cfg.coord_scale
 
     def descriptors(self, latent: Latent, queries: Tensor) -> Tensor:
         """queries (B, T, 3) metres -> (B, T, D) descriptors (D = cfg.descriptor_dim)."""
-        acts = self.decoder.features(latent.z, self._local(latent, queries))
-        n = len(acts) ** 0.5
-        return torch.cat([a / (a.norm(dim=-1, keepdim=True) + EPS) / n for a in acts], -1)
+        layers = torch.stack(self._activations(latent, queries), -2)  # (B, T, L, W)
+        scale = ((layers.norm(dim=-1, keepdim=True) + EPS) * layers.shape[-2] ** 0.5).reciprocal()
+        return (layers * scale).flatten(-2)
 
     def forward(self, points: Tensor, queries: Tensor) -> Tensor:
         return self.sdf(self.encode(points), queries)

@@ -48,6 +48,25 @@ def test_latent_rotates_with_the_cloud(model):
     torch.testing.assert_close(z @ R.T, z_rot, atol=1e-4, rtol=1e-4)
 
 
+@torch.no_grad()
+def test_one_latent_is_shared_by_many_query_sets(model):
+    """A batch-1 latent queried at S point sets (a search's starts) gives each set what it gives
+    that set alone, and the SDF likewise."""
+    clouds = torch.from_numpy(np.stack([_mug_cloud(0), _mug_cloud(1)]))
+    latent = model.encode(clouds[:1])
+    sets = torch.from_numpy(np.random.default_rng(2).normal(0, 0.05, (5, 7, 3)).astype(np.float32))
+    together = model.descriptors(latent, sets)
+    assert together.shape == (5, 7, NDFConfig().descriptor_dim)
+    for k in range(5):
+        torch.testing.assert_close(together[k], model.descriptors(latent, sets[k : k + 1])[0], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(model.sdf(latent, sets)[3], model.sdf(latent, sets[3:4])[0], atol=1e-6, rtol=1e-5)
+    # a batch of latents still pairs each latent with its own query set
+    both = model.encode(clouds)
+    torch.testing.assert_close(
+        model.descriptors(both, sets[:2])[1], model.descriptors(model.encode(clouds[1:]), sets[1:2])[0], atol=1e-5, rtol=1e-5
+    )
+
+
 def test_edge_features_make_the_encoder_see_shape(model):
     """Without local edge features a VN-PointNet's pooled vectors are degenerate (parallel to p,
     mean zero over a centred cloud). With them, two different shapes give different latents."""

@@ -10,17 +10,18 @@ and found a rack's frame under its post's top instead of at a peg (docs/DESIGN.m
 The task's pair energy (EBM, eq. 8) is fitted by the descriptor service from the same demos.
 
 Solve (eq. 5 and 6): localise the frame points on the new A (stage A), which places the task
-frame, and with it B's query points, in the world; then find the pose of B whose field at those
-points matches B's targets
-(stage B): localising on B's start cloud gives P = T_B^-1. Stage B's best candidates are then
-refined on the energy (and, optionally, a collision term keeping B's points out of A), and
-ranked by it, those close to their frame's best stage-B loss first and those that put B through
-A (by A's SDF) after all the others.
+frame F in the world; and localise B's query points, in the task frame, on B's start cloud
+(stage B), which gives Q = P F with P = T_B^-1, so T_B = F Q^-1 for each task frame taken on.
+The two stages are independent and run at once. Stage B's best candidates, under each frame,
+are then refined on the energy (and, optionally, a collision term keeping B's points out of A),
+and ranked by it, those close to stage B's best loss first and those that put B through A (by
+A's SDF) after all the others.
 """
 
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,7 @@ from rndf_protocol.messages import (
     DescriptorsRequest,
     EnergyTerm,
     EnergyTrainRequest,
+    LocalizeReply,
     LocalizeRequest,
     Pose,
     RefineRequest,
@@ -41,6 +43,8 @@ from rndf_protocol.messages import (
 )
 from rndf_solver.backend import DescriptorBackend
 from rndf_solver.taskfile import CompiledTask
+
+_STAGES = ThreadPoolExecutor(4, thread_name_prefix="stage-B")  # stage B beside stage A
 
 
 @dataclass(frozen=True)
@@ -70,7 +74,7 @@ class TeachConfig:
 class SolveConfig:
     solutions: int = 3
     refine: bool = True  # EBM refinement of stage B's candidates (off: the no_ebm ablation)
-    refine_candidates: int = 4  # of stage B's, per task frame
+    refine_candidates: int = 4  # of stage B's, under each task frame
     # refined candidates are ranked by energy, those whose stage-B loss is within this fraction
     # of their frame's best first: the energy tells candidates 15-35 deg apart less reliably than
     # the descriptors do (it chose bottles tilted 16-35 deg, 12-30 % above the best loss)
@@ -196,6 +200,17 @@ def solve(
     timings: dict[str, float] = {}
     scores: dict[str, float] = {}
     refine = has_A and cfg.refine and (len(task.energy) > 0 or cfg.collision_weight > 0)
+
+    # stage B in the task frame: a pose Q of the task's query points in B's start cloud; for a
+    # task frame F (query points F X in the world) B's pose is P = Q F^-1 and B's motion
+    # T_B = P^-1 = F Q^-1. The loss over P for F X is the loss over Q for X, so one search serves
+    # every frame, and it needs nothing of stage A: the two stages run at once
+    def localize_B() -> tuple[LocalizeReply, float]:
+        start = time.perf_counter()
+        reply = backend.localize(LocalizeRequest(task.categories["B"], clouds["B"], task.query_points, task.target_B, seed=cfg.seed + 1))
+        return reply, time.perf_counter() - start
+
+    pending_B = _STAGES.submit(localize_B)
     if has_A:
         start = time.perf_counter()
         stage_A = backend.localize(LocalizeRequest(task.categories["A"], clouds["A"], task.frame_points, task.target_A, seed=cfg.seed))
@@ -208,23 +223,14 @@ def solve(
         raise InvalidArgument(f"place_frame: task {task.name!r} relates B to a fixed frame; say where that frame goes")
     else:
         frames = [place_frame]
-    pooled, pooled_scores, close, pooled_frames = [], [], [], []
-    start = time.perf_counter()
-    for k, frame in enumerate(frames):
-        stage_B = backend.localize(
-            LocalizeRequest(
-                task.categories["B"], clouds["B"], transform_points(frame, task.query_points), task.target_B, seed=cfg.seed + 1 + k
-            )
-        )
-        if k == 0:
-            scores["stage_B_loss"] = float(stage_B.losses[0])
-        n = cfg.refine_candidates if refine else len(stage_B.poses)
-        pooled.append(np.linalg.inv(stage_B.poses[:n]))
-        pooled_scores.append(stage_B.losses[:n])
-        pooled_frames += [frame] * min(n, len(stage_B.poses))
-        close.append(stage_B.losses[:n] <= stage_B.losses[0] * (1 + cfg.refine_within))
-    timings["stage_B_s"] = time.perf_counter() - start
-    candidates, ranking, frame_of = np.concatenate(pooled), np.concatenate(pooled_scores), np.stack(pooled_frames)
+    stage_B, timings["stage_B_s"] = pending_B.result()
+    scores["stage_B_loss"] = float(stage_B.losses[0])
+    n = min(cfg.refine_candidates if refine else len(stage_B.poses), len(stage_B.poses))
+    placed = np.linalg.inv(stage_B.poses[:n])
+    candidates = np.concatenate([frame @ placed for frame in frames])
+    ranking = np.tile(stage_B.losses[:n], len(frames))
+    frame_of = np.repeat(np.stack(frames), n, axis=0)
+    close = np.tile(stage_B.losses[:n] <= stage_B.losses[0] * (1 + cfg.refine_within), len(frames))
     if refine:
         start = time.perf_counter()
         energy = task.energy if len(task.energy) else None
@@ -242,7 +248,7 @@ def solve(
         # those through A after all; which request pose each refined one is (so its frame) is
         # known only through `order` (an older descriptor service sends neither it nor penetration)
         known = len(refined.order) == len(refined.poses)
-        far = ~np.concatenate(close)[refined.order] if known else np.zeros(len(refined.poses), bool)
+        far = ~close[refined.order] if known else np.zeros(len(refined.poses), bool)
         measured = len(refined.penetration) == len(refined.poses)
         through = refined.penetration > cfg.max_penetration if measured else np.zeros(len(refined.poses), bool)
         order = np.lexsort((refined.energies, far, through))
