@@ -95,7 +95,8 @@ def throughput(
     task: str, clouds: dict[str, np.ndarray], replicas: tuple[int, ...] = (1, 2), clients: tuple[int, ...] = (1, 4, 8), solves: int = 2
 ) -> dict:
     """Solves per second through RelationClient over Zenoh with 1, 4, 8 concurrent clients, each
-    against a fresh local stack (descriptor + solver) with 1 and 2 descriptor replicas."""
+    against a fresh local stack (descriptor + solver) with 1 and 2 descriptor replicas, warmed
+    by one solve per replica first."""
     import socket
     import tempfile
     from pathlib import Path
@@ -113,6 +114,9 @@ def throughput(
         launcher.start()
         try:
             config = SessionConfig(connect=(launcher.endpoint,))
+            # untimed: each replica's first solve pays torch's one-time start-up (~2 s), which a
+            # running stack has paid; the solver spreads these n over the n replicas
+            _load(config, task, clouds, 1, n, time.monotonic() + 3600)
             for c in clients:
                 start = time.perf_counter()
                 load = _load(config, task, clouds, c, solves, time.monotonic() + 3600)

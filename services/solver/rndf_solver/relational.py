@@ -200,6 +200,8 @@ def solve(
     timings: dict[str, float] = {}
     scores: dict[str, float] = {}
     refine = has_A and cfg.refine and (len(task.energy) > 0 or cfg.collision_weight > 0)
+    if not has_A and place_frame is None:
+        raise InvalidArgument(f"place_frame: task {task.name!r} relates B to a fixed frame; say where that frame goes")
 
     # stage B in the task frame: a pose Q of the task's query points in B's start cloud; for a
     # task frame F (query points F X in the world) B's pose is P = Q F^-1 and B's motion
@@ -216,11 +218,10 @@ def solve(
         stage_A = backend.localize(LocalizeRequest(task.categories["A"], clouds["A"], task.frame_points, task.target_A, seed=cfg.seed))
         timings["stage_A_s"] = time.perf_counter() - start
         scores["stage_A_loss"] = float(stage_A.losses[0])
-        # with an energy to judge them, several distinct task frames go on to stage B (a mug's
-        # rim frame found upside down at its base scores close to the right one on descriptors)
+        # with an energy to judge them, several distinct task frames each get stage B's
+        # candidates (a mug's rim frame found upside down at its base scores close to the right
+        # one on descriptors)
         frames = _distinct(stage_A.poses, cfg.frame_hypotheses if refine else 1)
-    elif place_frame is None:
-        raise InvalidArgument(f"place_frame: task {task.name!r} relates B to a fixed frame; say where that frame goes")
     else:
         frames = [place_frame]
     stage_B, timings["stage_B_s"] = pending_B.result()

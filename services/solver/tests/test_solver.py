@@ -249,3 +249,42 @@ def test_each_solution_names_the_task_frame_it_was_found_for():
     reply = solve(task, clouds, TwoFrames(), SolveConfig(refine_candidates=1, frame_hypotheses=2, solutions=2))
     np.testing.assert_allclose(reply.solutions[0].frame.matrix, shifted)
     np.testing.assert_allclose(reply.solutions[1].frame.matrix, np.eye(4))
+
+
+def test_stage_B_runs_once_in_the_task_frame_and_serves_every_frame():
+    """Stage B localises the task's own query points once, giving Q; each stage-A frame F then
+    places B by T_B = F Q^-1 (the loss over B's pose for the world points F X is the loss over
+    Q = T_B^-1 F for X)."""
+    from scipy.spatial.transform import Rotation
+
+    from rndf_protocol.messages import LocalizeReply, RefineReply
+    from rndf_solver.relational import SolveConfig, solve
+    from rndf_solver.taskfile import CompiledTask
+
+    frames = np.tile(np.eye(4), (2, 1, 1))
+    frames[1, :3, :3] = Rotation.from_euler("x", 180, degrees=True).as_matrix()
+    frames[1, :3, 3] = [0.0, 0.0, 0.2]
+    Q = np.eye(4)
+    Q[:3, :3] = Rotation.from_euler("z", 40, degrees=True).as_matrix()
+    Q[:3, 3] = [0.05, -0.02, 0.01]
+    X = np.random.default_rng(0).normal(0, 0.05, (8, 3))
+    stage_B_queries, refined = [], {}
+
+    class Scripted:
+        def localize(self, req):
+            if req.category == "mug":
+                return LocalizeReply(frames, np.array([1.0, 1.01]), "v")
+            stage_B_queries.append(req.query_points)
+            return LocalizeReply(Q[None], np.array([2.0]), "v")
+
+        def refine(self, req):
+            refined["poses"] = req.poses
+            return RefineReply(req.poses, np.array([-1.0, -0.5]), "v", {}, np.arange(2))
+
+    task = CompiledTask("t", {"A": "mug", "B": "bowl"}, X, X, np.zeros((8, 4)), np.zeros((8, 4)), "v", energy=np.ones(3))
+    reply = solve(task, {"A": np.zeros((50, 3)), "B": np.zeros((50, 3))}, Scripted(), SolveConfig(refine_candidates=1, frame_hypotheses=2))
+    assert len(stage_B_queries) == 1
+    np.testing.assert_allclose(stage_B_queries[0], X)
+    for F, T in zip(frames, refined["poses"], strict=True):
+        np.testing.assert_allclose(T, F @ np.linalg.inv(Q), atol=1e-12)
+    np.testing.assert_allclose(reply.T_B.matrix, frames[0] @ np.linalg.inv(Q), atol=1e-12)
