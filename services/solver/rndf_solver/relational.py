@@ -76,10 +76,10 @@ class SolveConfig:
     refine: bool = True  # EBM refinement of stage B's candidates (off: the no_ebm ablation)
     refine_candidates: int = 4  # of stage B's, under each task frame
     # refined candidates are ranked by energy, those whose stage-B loss is within this fraction
-    # of their frame's best first: the energy tells candidates 15-35 deg apart less reliably than
+    # of stage B's best first: the energy tells candidates 15-35 deg apart less reliably than
     # the descriptors do (it chose bottles tilted 16-35 deg, 12-30 % above the best loss)
     refine_within: float = 0.05
-    frame_hypotheses: int = 2  # distinct stage-A frames taken on to stage B when an energy ranks them
+    frame_hypotheses: int = 2  # distinct stage-A frames that each get stage B's candidates when an energy ranks them
     collision_weight: float = 0.0
     # refined candidates with more than this fraction of B's points over 2 mm inside A are ranked
     # after all the others: a peg through a mug's wall scores as low an energy as one through its
