@@ -40,6 +40,7 @@ def bench(task: str, trials: int, seed: int = 0, task_dir: str = "", device: str
         def timed(req, core=core, latencies=latencies):
             nonlocal warmed
             if not warmed:  # a process's first solve pays torch's one-time start-up (~2 s); a running service has paid it
+                # on a core of its own: this one would keep the clouds' latents and time the solve without encoding
                 SolverCore(DescriptorCore(device=device), tasks).solve(req)
                 warmed = True
             start = time.perf_counter()
