@@ -1,12 +1,13 @@
 """Micro-batching: concurrent encode/descriptor requests that arrive within a short wait run as
 one forward pass (clouds are all density-normalised to the same size, and every job of a service
-has as many latent hypotheses, so they stack)."""
+has as many latent hypotheses, so they stack). Jobs for different models in one batch run at once
+(a solve encodes A and B together: one after the other, B's search would wait for A's encoding)."""
 
 from __future__ import annotations
 
 import queue
 import threading
-from concurrent.futures import Future
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import torch
@@ -31,6 +32,7 @@ class Batcher:
         self._jobs: queue.Queue[_Job] = queue.Queue()
         self.batches_run = 0
         self.largest_batch = 0
+        self._models = ThreadPoolExecutor(4, thread_name_prefix="ndf-batch")
         threading.Thread(target=self._loop, daemon=True, name="ndf-batcher").start()
 
     def submit(self, model: NDF, hypotheses: Tensor, fit_points: Tensor, queries: Tensor | None = None) -> tuple[Latent, Tensor | None]:
@@ -46,8 +48,12 @@ class Batcher:
                     batch.append(self._jobs.get(timeout=self.max_wait_s))
             except queue.Empty:
                 pass
-            for model in {id(j.model): j.model for j in batch}.values():
-                self._run([j for j in batch if j.model is model])
+            models = {id(j.model): j.model for j in batch}.values()
+            self._run_groups([[j for j in batch if j.model is model] for model in models])
+
+    def _run_groups(self, groups: list[list[_Job]]) -> None:
+        for group in groups:
+            self._models.submit(self._run, group)
 
     @torch.no_grad()
     def _run(self, jobs: list[_Job]) -> None:

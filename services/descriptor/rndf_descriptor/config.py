@@ -11,7 +11,9 @@ from rndf_protocol.config import ServiceConfig
 class DescriptorConfig(ServiceConfig):
     device: str = "auto"  # auto | cpu | cuda
     weights: str = ""  # a .safetensors path; empty = every file shipped in rndf_descriptor/weights/
-    threads: int = 2
+    # torch threads per request: concurrent work (a solve's two stages, the halves of a
+    # refinement, the workers) fills the cores; 2 threads each oversubscribed them (docs/DESIGN.md)
+    threads: int = 1
     min_points: int = 32  # fewer points than this cannot describe a shape
     # each cloud encoded whole and from this many - 1 half-subsets; a subset's latent is kept
     # only when it fits the cloud clearly better (1: the whole cloud only); docs/DESIGN.md "The NDF"

@@ -10,6 +10,7 @@ import hashlib
 import threading
 import time
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -69,6 +70,9 @@ class DescriptorCore:
         self.search = search
         self.energy = energy
         self.batcher = Batcher()
+        # a refinement's candidates, in two halves at once: with torch on one thread per request
+        # (the service's `threads`), that is the second core's share
+        self._halves = ThreadPoolExecutor(2, thread_name_prefix="refine")
         self.min_points = min_points
         self._latents: OrderedDict[tuple, Latent] = OrderedDict()
         self._latents_lock = threading.Lock()
@@ -207,5 +211,6 @@ class DescriptorCore:
             req.collision_weight,
             req.steps or self.energy.refine_steps,
             self.energy.points,
+            self._halves,
         )
         return RefineReply(poses, energies, ",".join(dict.fromkeys(versions)), {"refine_s": time.perf_counter() - started}, order, through)

@@ -25,6 +25,7 @@ random plane dropped). Refinement takes as many steps as training unrolls.
 from __future__ import annotations
 
 import time
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import numpy as np
@@ -319,34 +320,44 @@ def refine(
     collision_weight: float,
     steps: int,
     n_points: int = 64,
+    pool: Executor | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Candidate poses (S, 4, 4) of B (start -> final) refined on the summed energy ->
     (poses, energies, each one's index in `poses`, penetration), lowest energy first. `points_B`:
     B's cloud in its start pose, `latent_B` its encoding; each learned term gets B's own
-    descriptors at the points the energy sums over."""
+    descriptors at the points the energy sums over. With a `pool`, halves of the candidates are
+    refined at once (each candidate's descent is its own)."""
     device = latent_B.z.device
     pts = torch.from_numpy(normalize_density(points_B, n_points)).to(device)
     with torch.no_grad():
         desc_B = model_B.descriptors(latent_B, pts[None])[0]
     terms = [Term(t.model, t.latent, t.energy, desc_B if t.energy is not None else None, t.weight) for t in terms]
-    start = _posed(poses, pts)
     steps_from = next((t.energy for t in terms if t.energy is not None), None)
     if steps_from is None and collision_weight == 0:
         steps = 0  # nothing to descend on: the poses are only judged (energy 0, penetration)
-    w, t, centre, _ = descend(terms, steps_from, start, steps, collision_weight, False)
-    with torch.no_grad():
-        R = _skew_exp(w)
-        final = total_energy(terms, _moved(start, w, t, centre), collision_weight).cpu().numpy()
-    # the refinement moves B's points by x -> R (x - c) + c + t, i.e. a world-frame delta
-    Rn, tn, cn = R.detach().cpu().numpy(), t.detach().cpu().numpy(), centre[:, 0].detach().cpu().numpy()
-    delta = np.tile(np.eye(4), (len(poses), 1, 1))
-    delta[:, :3, :3] = Rn
-    delta[:, :3, 3] = cn - np.einsum("sij,sj->si", Rn, cn) + tn
-    out = delta @ poses
-    U, _, Vt = np.linalg.svd(out[:, :3, :3])
-    out[:, :3, :3] = U @ Vt
     dense = torch.from_numpy(normalize_density(points_B, PENETRATION_POINTS)).to(device)
-    with torch.no_grad():
-        through = penetration(terms, _posed(out, dense)).cpu().numpy()
-    order = np.argsort(final)
+
+    def refine_some(which: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        start = _posed(poses[which], pts)
+        w, t, centre, _ = descend(terms, steps_from, start, steps, collision_weight, False)
+        with torch.no_grad():
+            R = _skew_exp(w)
+            final = total_energy(terms, _moved(start, w, t, centre), collision_weight).cpu().numpy()
+        # the refinement moves B's points by x -> R (x - c) + c + t, i.e. a world-frame delta
+        Rn, tn, cn = R.detach().cpu().numpy(), t.detach().cpu().numpy(), centre[:, 0].detach().cpu().numpy()
+        delta = np.tile(np.eye(4), (len(which), 1, 1))
+        delta[:, :3, :3] = Rn
+        delta[:, :3, 3] = cn - np.einsum("sij,sj->si", Rn, cn) + tn
+        out = delta @ poses[which]
+        U, _, Vt = np.linalg.svd(out[:, :3, :3])
+        out[:, :3, :3] = U @ Vt
+        with torch.no_grad():
+            through = penetration(terms, _posed(out, dense)).cpu().numpy()
+        return out, final, through
+
+    index = np.arange(len(poses))
+    parts = [index] if pool is None or len(poses) < 2 else np.array_split(index, 2)
+    done = list(pool.map(refine_some, parts)) if len(parts) > 1 else [refine_some(index)]
+    out, final, through = (np.concatenate(part) for part in zip(*done, strict=True))
+    order = np.argsort(final, kind="stable")
     return out[order], final[order].astype(np.float64), order, through[order].astype(np.float64)

@@ -32,6 +32,7 @@ from rndf_descriptor.model import NDF, Latent
 class LocalizeConfig:
     screen_starts: int = 512  # candidates scored forward-only (0: no screening)
     screen_points: int = 16
+    screen_keep: int = 64  # starts screened on the second half of the points (the first half's best)
     refine_starts: int = 4  # best candidates refined by gradient descent
     refine_points: int = 64
     steps: int = 5  # Adam steps: a rough descent, Gauss-Newton finishes it
@@ -42,7 +43,7 @@ class LocalizeConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("screen_points", "refine_starts", "refine_points", "steps", "patience"):
+        for name in ("screen_points", "screen_keep", "refine_starts", "refine_points", "steps", "patience"):
             if getattr(self, name) < 1:
                 raise ValueError(f"LocalizeConfig.{name}: must be at least 1, got {getattr(self, name)}")
         if self.screen_starts < 0 or self.lr <= 0 or self.polish_steps < 0:
@@ -188,10 +189,20 @@ def localize(
         idx = rng.choice(len(X), min(cfg.screen_points, len(X)), replace=False)
         Rt = torch.as_tensor(R0, dtype=torch.float32, device=device)
         tt = torch.as_tensor(t0, dtype=torch.float32, device=device)
-        with torch.no_grad():
-            pts = torch.einsum("sij,tj->sti", Rt, X[idx]) + tt[:, None]
-            scores = torch.cat([_descriptor_loss(model, latent, chunk, Z[idx]) for chunk in pts.split(128)])
-        best = scores.argsort()[: cfg.refine_starts].cpu().numpy()
+
+        def screened(which: Tensor, points: np.ndarray) -> Tensor:  # summed loss of starts `which` at `points`
+            with torch.no_grad():
+                pts = torch.einsum("sij,tj->sti", Rt[which], X[points]) + tt[which, None]
+                return torch.cat([_descriptor_loss(model, latent, chunk, Z[points]) for chunk in pts.split(128)]) * len(points)
+
+        # on half the points first; the other half only for the starts that lead after the first
+        # (a start among the best few on all points is almost always among the best eighth on half)
+        half, every = len(idx) // 2, torch.arange(len(R0), device=device)
+        keep = min(len(R0), max(cfg.screen_keep, cfg.refine_starts)) if half else len(R0)
+        first = screened(every, idx[:half]) if half else torch.zeros(len(R0), device=device)
+        lead = first.argsort()[:keep]
+        scores = first[lead] + screened(lead, idx[half:])
+        best = lead[scores.argsort()[: cfg.refine_starts]].cpu().numpy()
         R0, t0 = R0[best], t0[best]
     timings["screen_s"] = time.perf_counter() - start
 

@@ -86,6 +86,26 @@ def test_localize_recovers_a_known_rigid_motion(core):
     assert reply.losses[0] <= reply.losses[-1] and len(reply.poses) == LocalizeConfig().refine_starts
 
 
+def test_the_two_level_screen_keeps_the_starts_a_full_screen_would(core):
+    """Screening every start on half the points and the best 64 on the rest refines the same
+    starts as screening all of them on all the points (the best few on all are among the best
+    eighth on half)."""
+    from dataclasses import replace
+
+    from rndf_descriptor.localize import localize
+
+    cloud = _cloud("mug", 1022)
+    obj = make_object("mug", 1022)
+    query = obj.keypoints["handle_centre"] + np.random.default_rng(4).normal(0, 0.02, (64, 3))
+    model, latent, target, _ = core.latent("mug", cloud, query)
+    moved = Rotation.from_euler("xyz", [1.1, 0.3, -0.8]).apply(cloud)
+    _, latent, _, _ = core.latent("mug", moved)
+    two = localize(model, latent, moved, query, target[0].numpy(), LocalizeConfig())
+    one = localize(model, latent, moved, query, target[0].numpy(), replace(LocalizeConfig(), screen_keep=LocalizeConfig().screen_starts))
+    np.testing.assert_allclose(two.poses, one.poses, atol=1e-6)
+    np.testing.assert_allclose(two.losses, one.losses, rtol=1e-6)
+
+
 def test_a_share_of_starts_turns_about_z_only():
     from rndf_descriptor.localize import _initial_poses
 

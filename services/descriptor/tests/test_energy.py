@@ -76,6 +76,25 @@ def test_refine_ranks_candidates_by_energy_and_improves_a_shifted_pose(core, fit
     assert moved_from_shift < gap(shifted), "refinement moved no candidate closer to the demonstrated pose"
 
 
+def test_refining_in_two_halves_at_once_gives_what_one_batch_gives(core, fitted, bowl_on_mug):
+    from rndf_descriptor.energy import PairEnergy, Term, refine
+
+    cats, demos = bowl_on_mug
+    demo = demos[1]
+    rng = np.random.default_rng(5)
+    poses = np.stack([demo.T_B.matrix] * 5)
+    poses[:, :3, 3] += rng.normal(0, 0.02, (5, 3))
+    model_A, latent_A, _, _ = core.latent(cats["A"], demo.cloud_A)
+    model_B, latent_B, _, _ = core.latent(cats["B"], demo.cloud_B)
+    energy = PairEnergy.from_flat(model_A.cfg.descriptor_dim, fitted.hidden, fitted.parameters)
+    terms = [Term(model_A, latent_A, energy, None)]
+    one = refine(terms, model_B, latent_B, demo.cloud_B, poses, 0.0, 5)
+    halves = refine(terms, model_B, latent_B, demo.cloud_B, poses, 0.0, 5, pool=core._halves)
+    np.testing.assert_array_equal(halves[2], one[2])  # the same order of the same candidates
+    for a, b in zip(halves, one, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+
+
 def test_collision_term_moves_B_off_A(core, bowl_on_mug):
     cats, demos = bowl_on_mug
     demo = demos[0]

@@ -26,9 +26,14 @@ def _cpu_ticks() -> tuple[int, int] | None:
 
 
 def bench(task: str, trials: int, seed: int = 0, task_dir: str = "", device: str = "cpu") -> dict:
+    import torch
+
+    from rndf_descriptor.config import DescriptorConfig
     from rndf_descriptor.core import DescriptorCore
     from rndf_descriptor.localize import LocalizeConfig
     from rndf_solver.core import SHIPPED_TASKS, SolverCore
+
+    torch.set_num_threads(DescriptorConfig().threads)  # as the descriptor service computes
 
     tasks = Path(task_dir).expanduser() if task_dir else SHIPPED_TASKS
     out: dict = {}
