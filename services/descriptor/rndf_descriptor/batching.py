@@ -1,7 +1,8 @@
 """Micro-batching: concurrent encode/descriptor requests that arrive within a short wait run as
 one forward pass (clouds are all density-normalised to the same size, and every job of a service
-has as many latent hypotheses, so they stack). Jobs for different models in one batch run at once
-(a solve encodes A and B together: one after the other, B's search would wait for A's encoding)."""
+has as many latent hypotheses, so they stack). Batches run in a pool, one per model, so a batch
+does not wait for another (a solve encodes A and B at once: one after the other, A's search
+waited for B's encoding)."""
 
 from __future__ import annotations
 
@@ -32,7 +33,8 @@ class Batcher:
         self._jobs: queue.Queue[_Job] = queue.Queue()
         self.batches_run = 0
         self.largest_batch = 0
-        self._models = ThreadPoolExecutor(4, thread_name_prefix="ndf-batch")
+        self._counts = threading.Lock()
+        self._pool = ThreadPoolExecutor(4, thread_name_prefix="ndf-batch")
         threading.Thread(target=self._loop, daemon=True, name="ndf-batcher").start()
 
     def submit(self, model: NDF, hypotheses: Tensor, fit_points: Tensor, queries: Tensor | None = None) -> tuple[Latent, Tensor | None]:
@@ -48,20 +50,17 @@ class Batcher:
                     batch.append(self._jobs.get(timeout=self.max_wait_s))
             except queue.Empty:
                 pass
-            models = {id(j.model): j.model for j in batch}.values()
-            self._run_groups([[j for j in batch if j.model is model] for model in models])
-
-    def _run_groups(self, groups: list[list[_Job]]) -> None:
-        for group in groups:
-            self._models.submit(self._run, group)
+            for model in {id(j.model): j.model for j in batch}.values():
+                self._pool.submit(self._run, [j for j in batch if j.model is model])
 
     @torch.no_grad()
     def _run(self, jobs: list[_Job]) -> None:
         try:
             model = jobs[0].model
             latent = model.encode_best(torch.stack([j.hypotheses for j in jobs]), torch.stack([j.fit_points for j in jobs]))
-            self.batches_run += 1
-            self.largest_batch = max(self.largest_batch, len(jobs))
+            with self._counts:
+                self.batches_run += 1
+                self.largest_batch = max(self.largest_batch, len(jobs))
             with_q = [i for i, j in enumerate(jobs) if j.queries is not None]
             desc: dict[int, Tensor] = {}
             if with_q:
