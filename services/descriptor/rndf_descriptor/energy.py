@@ -356,8 +356,10 @@ def refine(
         return out, final, through
 
     index = np.arange(len(poses))
-    parts = [index] if pool is None or len(poses) < 2 else np.array_split(index, 2)
-    done = list(pool.map(refine_some, parts)) if len(parts) > 1 else [refine_some(index)]
+    if pool is None or len(poses) < 2:
+        done = [refine_some(index)]
+    else:
+        done = list(pool.map(refine_some, np.array_split(index, 2)))
     out, final, through = (np.concatenate(part) for part in zip(*done, strict=True))
     order = np.argsort(final, kind="stable")
     return out[order], final[order].astype(np.float64), order, through[order].astype(np.float64)

@@ -77,6 +77,8 @@ def test_refine_ranks_candidates_by_energy_and_improves_a_shifted_pose(core, fit
 
 
 def test_refining_in_two_halves_at_once_gives_what_one_batch_gives(core, fitted, bowl_on_mug):
+    from concurrent.futures import ThreadPoolExecutor
+
     from rndf_descriptor.energy import PairEnergy, Term, refine
 
     cats, demos = bowl_on_mug
@@ -89,7 +91,8 @@ def test_refining_in_two_halves_at_once_gives_what_one_batch_gives(core, fitted,
     energy = PairEnergy.from_flat(model_A.cfg.descriptor_dim, fitted.hidden, fitted.parameters)
     terms = [Term(model_A, latent_A, energy, None)]
     one = refine(terms, model_B, latent_B, demo.cloud_B, poses, 0.0, 5)
-    halves = refine(terms, model_B, latent_B, demo.cloud_B, poses, 0.0, 5, pool=core._halves)
+    with ThreadPoolExecutor(2) as pool:
+        halves = refine(terms, model_B, latent_B, demo.cloud_B, poses, 0.0, 5, pool=pool)
     np.testing.assert_array_equal(halves[2], one[2])  # the same order of the same candidates
     for a, b in zip(halves, one, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
