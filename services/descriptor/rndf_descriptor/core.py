@@ -39,8 +39,8 @@ from rndf_protocol.messages import (
     transform_points,
 )
 
-# latents kept by cloud content: a solve sends A and B in several calls (stage A, stage B per
-# task frame, refinement), and encoding is about 15 ms of a 0.3 s solve each time
+# latents kept by cloud content: a solve sends A and B in several calls (stage A, stage B,
+# refinement), and preparing and encoding a cloud is about a fifth of a stage each time
 LATENT_CACHE = 16
 
 
@@ -74,7 +74,7 @@ class DescriptorCore:
         # (the service's `threads`), that is the second core's share
         self._halves = ThreadPoolExecutor(2, thread_name_prefix="refine")
         self.min_points = min_points
-        self._latents: OrderedDict[tuple, Latent] = OrderedDict()
+        self._latents: OrderedDict[tuple, tuple[Latent, torch.Tensor]] = OrderedDict()  # with the fit points
         self._latents_lock = threading.Lock()
         self.models: dict[str, tuple[NDF, str]] = load_category_models(weights, self.device)
 
@@ -109,27 +109,37 @@ class DescriptorCore:
         hypotheses, fit_points = cloud_hypotheses(self.check(points), model.input_points, self.latent_hypotheses)
         return torch.from_numpy(hypotheses).to(self.device), torch.from_numpy(fit_points).to(self.device)
 
-    def latent(self, category: str, points: np.ndarray, queries: np.ndarray | None = None) -> tuple[NDF, Latent, torch.Tensor | None, str]:
-        """Encode (and describe `queries`), batched with concurrent callers; a cloud encoded
-        recently is not encoded again."""
+    def _encoded(
+        self, category: str, points: np.ndarray, queries: np.ndarray | None
+    ) -> tuple[NDF, Latent, torch.Tensor, torch.Tensor | None, str]:
+        """-> model, latent, the cloud's FIT_POINTS density-normalised points (empty with one
+        hypothesis), descriptors at `queries`, version; a cloud encoded recently is looked up."""
         model, version = self.model(category)
         points = np.ascontiguousarray(self.check(points))
         key = (version, points.shape, points.dtype.str, hashlib.blake2b(points.tobytes(), digest_size=16).digest())
         q = None if queries is None else torch.as_tensor(np.asarray(queries, np.float32), device=self.device)[None]
         with self._latents_lock:
-            latent = self._latents.get(key)
-            if latent is not None:
+            kept = self._latents.get(key)
+            if kept is not None:
                 self._latents.move_to_end(key)
-        if latent is not None:
+        if kept is not None:
+            latent, fit_points = kept
             if q is None:
-                return model, latent, None, version
+                return model, latent, fit_points, None, version
             with torch.no_grad():
-                return model, latent, model.descriptors(latent, q), version
-        latent, desc = self.batcher.submit(model, *self.prepare(points, model), q)
+                return model, latent, fit_points, model.descriptors(latent, q), version
+        hypotheses, fit_points = self.prepare(points, model)
+        latent, desc = self.batcher.submit(model, hypotheses, fit_points, q)
         with self._latents_lock:
-            self._latents[key] = latent
+            self._latents[key] = (latent, fit_points)
             while len(self._latents) > LATENT_CACHE:
                 self._latents.popitem(last=False)
+        return model, latent, fit_points, desc, version
+
+    def latent(self, category: str, points: np.ndarray, queries: np.ndarray | None = None) -> tuple[NDF, Latent, torch.Tensor | None, str]:
+        """Encode (and describe `queries`), batched with concurrent callers; a cloud encoded
+        recently is not encoded again."""
+        model, latent, _, desc, version = self._encoded(category, points, queries)
         return model, latent, desc, version
 
     def encode(self, req: EncodeRequest) -> EncodeReply:
@@ -190,7 +200,7 @@ class DescriptorCore:
         if req.steps < 0 or req.collision_weight < 0:
             raise InvalidArgument("steps and collision_weight: must be >= 0")
         points_B = self.check(req.points)
-        model_B, latent_B, _, version_B = self.latent(req.category, points_B)
+        model_B, latent_B, fit_B, _, version_B = self._encoded(req.category, points_B, None)
         terms, versions = [], []
         for i, term in enumerate(req.terms):
             model_A, latent, _, version_A = self.latent(term.category, self.check(term.points, f"terms[{i}].points"))
@@ -212,5 +222,6 @@ class DescriptorCore:
             req.steps or self.energy.refine_steps,
             self.energy.points,
             self._halves,
+            fit_B if len(fit_B) else None,  # the points its hypotheses were scored at: no second sampling
         )
         return RefineReply(poses, energies, ",".join(dict.fromkeys(versions)), {"refine_s": time.perf_counter() - started}, order, through)

@@ -33,7 +33,7 @@ import torch
 from scipy.spatial.transform import Rotation
 from torch import Tensor, nn
 
-from rndf_descriptor.density import cloud_hypotheses, normalize_density
+from rndf_descriptor.density import FIT_POINTS, cloud_hypotheses, normalize_density
 from rndf_descriptor.localize import _skew_exp
 from rndf_descriptor.model import NDF, Latent
 
@@ -114,7 +114,6 @@ CLEARANCE_M = 0.005
 # deeper than this inside A by A's SDF a point of B is through A, not touching it (the SDF's
 # error near the surface is 1.4-2.4 mm, docs/RESULTS.md)
 PENETRATION_M = 0.002
-PENETRATION_POINTS = 1024  # B's points the penetration is measured on
 MAX_STEP_RAD = 0.05  # one descent step turns B by at most ~3 deg ...
 MAX_STEP_M = 0.01  # ... and moves it by at most 1 cm
 
@@ -321,12 +320,15 @@ def refine(
     steps: int,
     n_points: int = 64,
     pool: Executor | None = None,
+    penetration_points: Tensor | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Candidate poses (S, 4, 4) of B (start -> final) refined on the summed energy ->
     (poses, energies, each one's index in `poses`, penetration), lowest energy first. `points_B`:
     B's cloud in its start pose, `latent_B` its encoding; each learned term gets B's own
     descriptors at the points the energy sums over. With a `pool`, halves of the candidates are
-    refined at once (each candidate's descent is its own)."""
+    refined at once (each candidate's descent is its own). Penetration is measured at
+    `penetration_points` of B's start cloud (default: its FIT_POINTS density-normalised points,
+    as `cloud_hypotheses` forms them)."""
     device = latent_B.z.device
     pts = torch.from_numpy(normalize_density(points_B, n_points)).to(device)
     with torch.no_grad():
@@ -335,7 +337,8 @@ def refine(
     steps_from = next((t.energy for t in terms if t.energy is not None), None)
     if steps_from is None and collision_weight == 0:
         steps = 0  # nothing to descend on: the poses are only judged (energy 0, penetration)
-    dense = torch.from_numpy(normalize_density(points_B, PENETRATION_POINTS)).to(device)
+    if penetration_points is None:
+        penetration_points = torch.from_numpy(normalize_density(points_B, FIT_POINTS, seed=1)).to(device)
 
     def refine_some(which: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         start = _posed(poses[which], pts)
@@ -352,7 +355,7 @@ def refine(
         U, _, Vt = np.linalg.svd(out[:, :3, :3])
         out[:, :3, :3] = U @ Vt
         with torch.no_grad():
-            through = penetration(terms, _posed(out, dense)).cpu().numpy()
+            through = penetration(terms, _posed(out, penetration_points)).cpu().numpy()
         return out, final, through
 
     index = np.arange(len(poses))

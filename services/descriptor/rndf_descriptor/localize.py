@@ -35,10 +35,10 @@ class LocalizeConfig:
     screen_keep: int = 64  # starts screened on the second half of the points (the first half's best)
     refine_starts: int = 4  # best candidates refined by gradient descent
     refine_points: int = 64
-    steps: int = 5  # Adam steps: a rough descent, Gauss-Newton finishes it
+    steps: int = 3  # Adam steps: a rough descent, Gauss-Newton finishes it
     lr: float = 3e-2
     patience: int = 10  # early stop after this many steps without a 1e-4 relative improvement
-    polish_steps: int = 5  # damped Gauss-Newton steps after Adam (0: none)
+    polish_steps: int = 3  # damped Gauss-Newton steps after Adam (0: none)
     upright_starts: float = 0.5  # fraction of starts turned about z only: objects mostly stand upright
     seed: int = 0
 

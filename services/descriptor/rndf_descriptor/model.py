@@ -96,26 +96,37 @@ class VNResnetBlock(nn.Module):
         return self.shortcut(x) + self.fc1(self.act1(self.fc0(self.act0(x))))
 
 
-def knn_edge_features(points: Tensor, k: int) -> Tensor:
-    """(B, N, 3) centred points -> (B, 3, 3, N, k): neighbour - point, point, their cross product.
+def knn_edges(points: Tensor, k: int) -> tuple[Tensor, Tensor]:
+    """(B, N, 3) centred points -> each point's k nearest neighbours minus the point (B, N, k, 3)
+    and those edges' cross products with the point (B, N, k, 3).
 
-    Without these local features a VN-PointNet is degenerate (every per-point vector stays
-    parallel to its point and their mean over a centred cloud is zero)."""
+    With the point itself these are the encoder's local features: without them a VN-PointNet is
+    degenerate (every per-point vector stays parallel to its point and their mean over a centred
+    cloud is zero)."""
     k = min(k, points.shape[1] - 1)
     dist = torch.cdist(points, points)
     idx = dist.topk(k + 1, largest=False).indices[..., 1:]  # (B, N, k), self excluded
     neighbours = torch.gather(points[:, None].expand(-1, points.shape[1], -1, -1), 2, idx[..., None].expand(-1, -1, -1, 3))
     centre = points[:, :, None].expand_as(neighbours)
     edge = neighbours - centre
-    feat = torch.stack([edge, centre, torch.cross(edge, centre, dim=-1)], 1)  # (B, 3, N, k, 3)
-    return feat.permute(0, 1, 4, 2, 3)
+    return edge, torch.cross(edge, centre, dim=-1)
 
 
 def _dense(x: Tensor, layer: nn.Linear) -> Tensor:
     """layer(x) for x (..., W_in) as one addmm on a contiguous transposed weight: on CPU about
     20 % quicker than `nn.functional.linear` at the decoder's sizes (its transposed view takes a
-    slower path)."""
-    out = torch.addmm(layer.bias, x.reshape(-1, x.shape[-1]), layer.weight.t().contiguous())
+    slower path). A frozen weight's transpose is kept until the weight changes (its version)."""
+    weight = layer.weight
+    if weight.requires_grad:
+        weight_t = weight.t().contiguous()
+    else:
+        key = (weight.data_ptr(), weight._version)
+        kept = getattr(layer, "_frozen_transpose", None)
+        if kept is None or kept[0] != key:
+            kept = (key, weight.t().contiguous())
+            layer._frozen_transpose = kept
+        weight_t = kept[1]
+    out = torch.addmm(layer.bias, x.reshape(-1, x.shape[-1]), weight_t)
     return out.view(*x.shape[:-1], -1)
 
 
@@ -129,9 +140,46 @@ class VNPointNetEncoder(nn.Module):
         self.blocks = nn.ModuleList(VNResnetBlock(2 * cfg.hidden, cfg.hidden, s) for _ in range(cfg.encoder_blocks))
         self.out = VNLinear(cfg.hidden, cfg.latent)
 
+    def pooled_edges(self, points: Tensor) -> Tensor:
+        """(B, N, 3) centred -> `self.edge` applied to every (edge, point, cross) triple of the
+        point's k neighbours, averaged over the neighbours: (B, C, 3, N).
+
+        Each of the layer's vectors, and its leaky-ReLU direction, is a combination of the
+        triple's three vectors, so the ReLU's inner products are quadratic forms in the triple's
+        Gram matrix (four entries: edge and cross are orthogonal to each other and to the point)
+        and the average over neighbours is taken of the triple, not of C vectors: the same
+        function, without forming the (B, C, 3, N, k) layer output."""
+        edge, cross = knn_edges(points, self.k)
+        B, N, k, _ = edge.shape
+        w = self.edge[0].weight  # (C, 3) over [edge, point, cross]
+        wd = self.edge[1].direction.weight @ w  # the direction's combination
+        gram = torch.stack(
+            [
+                (edge * edge).sum(-1),
+                (points * points).sum(-1, keepdim=True).expand(B, N, k),
+                (cross * cross).sum(-1),
+                (edge * points[:, :, None]).sum(-1),
+            ],
+            1,
+        ).flatten(2)  # (B, 4, N k): |e|^2, |p|^2, |e x p|^2, e.p
+        form = lambda a, b: torch.stack([a[:, 0] * b[:, 0], a[:, 1] * b[:, 1], a[:, 2] * b[:, 2], a[:, 0] * b[:, 1] + a[:, 1] * b[:, 0]], 1)  # noqa: E731
+        dot, d_sq = torch.matmul(form(w, wd), gram), torch.matmul(form(wd, wd), gram)
+        coef = ((self.edge[1].negative_slope - 1) * dot.clamp_max(0) / (d_sq + EPS)).view(B, -1, N, k)  # (B, C, N, k)
+        # the mean over neighbours of coef * (edge, cross), as one batch of (C, k) @ (k, 6) products
+        weighted = torch.matmul(coef.permute(0, 2, 1, 3), torch.cat([edge, cross], -1)) / k  # (B, N, C, 6)
+        mean_edge, mean_cross = edge.mean(2), cross.mean(2)  # (B, N, 3)
+        out = (
+            w[:, 0, None] * mean_edge[:, :, None]
+            + w[:, 1, None] * points[:, :, None]
+            + w[:, 2, None] * mean_cross[:, :, None]
+            + wd[:, 0, None] * weighted[..., :3]
+            + wd[:, 1, None] * coef.mean(-1).transpose(1, 2)[..., None] * points[:, :, None]
+            + wd[:, 2, None] * weighted[..., 3:]
+        )  # (B, N, C, 3)
+        return out.permute(0, 2, 3, 1)
+
     def forward(self, points: Tensor) -> Tensor:  # (B, N, 3) centred -> (B, latent, 3)
-        h = self.edge(knn_edge_features(points, self.k)).mean(-1)  # (B, C, 3, N)
-        h = self.lift(h)
+        h = self.lift(self.pooled_edges(points))
         for block in self.blocks:
             pooled = h.mean(-1, keepdim=True).expand_as(h)
             h = block(torch.cat([h, pooled], 1))

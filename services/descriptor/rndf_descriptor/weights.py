@@ -26,7 +26,8 @@ def save_weights(model: NDF, path: Path, info: dict) -> None:
 
 
 def load_weights(path: Path, device: str | torch.device = "cpu") -> tuple[NDF, dict]:
-    """-> (model in eval mode, metadata incl. `version` = name + content hash)."""
+    """-> (model in eval mode, its parameters frozen, metadata incl. `version` = name + content
+    hash). Frozen: a search's and a refinement's backward passes then skip the weights' gradients."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"NDF weights not found: {path}")
@@ -40,7 +41,7 @@ def load_weights(path: Path, device: str | torch.device = "cpu") -> tuple[NDF, d
     # weights from before the point count was recorded were all trained on 256 points
     model = NDF(NDFConfig(**json.loads(meta["config"])), info.get("training", {}).get("points", 256))
     model.load_state_dict(load_file(str(path)))
-    model.to(device).eval()
+    model.to(device).eval().requires_grad_(False)
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
     return model, {"version": f"{path.stem}@{digest}", "info": info}
 

@@ -137,11 +137,17 @@ def test_concurrent_requests_are_batched_and_answered_correctly(core):
     alone = [
         single.descriptors(DescriptorsRequest(c, p, p[: 5 + i])).descriptors for i, (c, p) in enumerate(zip(cats, clouds, strict=True))
     ]
-    before = core.batcher.batches_run
-    with ThreadPoolExecutor(8) as pool:
-        together = list(
-            pool.map(lambda i: core.descriptors(DescriptorsRequest(cats[i], clouds[i], clouds[i][: 5 + i])).descriptors, range(8))
-        )
+    before, wait = core.batcher.batches_run, core.batcher.max_wait_s
+    # each caller prepares its cloud (farthest-point sampling) before it joins the queue: a wait
+    # longer than their spread, so that sharing does not hang on this machine's speed
+    core.batcher.max_wait_s = 0.5
+    try:
+        with ThreadPoolExecutor(8) as pool:
+            together = list(
+                pool.map(lambda i: core.descriptors(DescriptorsRequest(cats[i], clouds[i], clouds[i][: 5 + i])).descriptors, range(8))
+            )
+    finally:
+        core.batcher.max_wait_s = wait
     for a, b in zip(alone, together, strict=True):
         np.testing.assert_allclose(a, b, atol=1e-5)
     assert core.batcher.batches_run - before < 8, "concurrent requests must share forward passes"

@@ -8,7 +8,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from rndf_descriptor.density import normalize_density
-from rndf_descriptor.model import NDF, NDFConfig, knn_edge_features
+from rndf_descriptor.model import NDF, NDFConfig, knn_edges
 from rndf_sim.dataset import render_cloud
 from rndf_sim.objects import make_object
 
@@ -71,14 +71,28 @@ def test_edge_features_make_the_encoder_see_shape(model):
     """Without local edge features a VN-PointNet's pooled vectors are degenerate (parallel to p,
     mean zero over a centred cloud). With them, two different shapes give different latents."""
     P = torch.from_numpy(_mug_cloud()[None])
-    feat = knn_edge_features(P - P.mean(1, keepdim=True), 16)
-    assert feat.shape == (1, 3, 3, 256, 16)
+    edge, cross = knn_edges(P - P.mean(1, keepdim=True), 16)
+    assert edge.shape == cross.shape == (1, 256, 16, 3)
     bowl = make_object("bowl", 1010).mesh.copy()
     bowl.apply_translation(-bowl.bounds.mean(0))
     Q = torch.from_numpy(normalize_density(render_cloud(bowl, np.random.default_rng(0), 3, False), 256)[None])
     with torch.no_grad():
         za, zb = model.encode(P).z, model.encode(Q).z
     assert float((za - zb).norm() / za.norm()) > 0.05
+
+
+def test_the_pooled_edge_layer_is_the_edge_layer_on_every_edge_averaged(model):
+    """`pooled_edges` computes the edge layer through Gram matrices; it must equal the layer
+    applied to every (edge, point, cross) triple and averaged over the neighbours."""
+    P = torch.from_numpy(_mug_cloud()[None]) * model.cfg.coord_scale
+    P = P - P.mean(1, keepdim=True)
+    edge, cross = knn_edges(P, model.cfg.neighbours)
+    triples = torch.stack([edge, P[:, :, None].expand_as(edge), cross], 1).permute(0, 1, 4, 2, 3)  # (1, 3, 3, N, k)
+    with torch.no_grad():
+        explicit = model.encoder.edge(triples).mean(-1)
+        pooled = model.encoder.pooled_edges(P)
+    assert pooled.shape == explicit.shape == (1, model.cfg.edge_channels, 3, 256)
+    torch.testing.assert_close(pooled, explicit, atol=1e-5 * float(explicit.abs().max()), rtol=1e-4)
 
 
 def test_density_normalisation_removes_the_render_density():
