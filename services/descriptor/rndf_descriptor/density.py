@@ -37,7 +37,10 @@ def cloud_hypotheses(points: np.ndarray, n_points: int, count: int) -> tuple[np.
     hypothesis there is nothing to score: no fit points."""
     points = np.asarray(points, np.float32)
     rng = np.random.default_rng(0)
-    subsets = [points] + [points[rng.random(len(points)) < HYPOTHESIS_KEEP] for _ in range(count - 1)]
-    hypotheses = np.stack([normalize_density(s if len(s) >= 3 else points, n_points) for s in subsets])
+    subsets = [points[rng.random(len(points)) < HYPOTHESIS_KEEP] for _ in range(count - 1)]
     fit_points = normalize_density(points, FIT_POINTS, seed=1) if count > 1 else np.zeros((0, 3), np.float32)
+    # farthest-point sampling is greedy: its first n_points picks of the whole cloud are among the
+    # first FIT_POINTS, so sampling those again gives the same points at a fraction of the cost
+    whole = fit_points if len(points) >= FIT_POINTS >= n_points and count > 1 else points
+    hypotheses = np.stack([normalize_density(s if len(s) >= 3 else points, n_points) for s in [whole, *subsets]])
     return hypotheses, fit_points
