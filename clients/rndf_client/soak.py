@@ -1,7 +1,8 @@
 """`rndf soak`: load and abuse against a running stack, bounded in count and time, loopback only.
 
-* `clients` concurrent RelationClients x `solves` solves each, on recorded demo clouds: every
-  reply must come back and carry its own request id (none lost, none mixed up);
+* `clients` concurrent RelationClients x `solves` solves each, on recorded demo clouds (each
+  solve's a little moved, so that none is answered from a cache): every reply must come back
+  and carry its own request id (none lost, none mixed up);
 * `malformed` garbage or truncated payloads spread over every queryable: each must be answered
   INVALID_ARGUMENT, and every service must still answer its health check afterwards.
 """
@@ -32,9 +33,13 @@ def _load(config: SessionConfig, task: str, clouds: dict, clients: int, solves: 
                 if time.monotonic() > stop_at:
                     return
                 request_id = f"soak-{index}-{k}"
+                # each solve's clouds moved by up to 10 um: new content, so the descriptor
+                # service's latent cache does not answer (a robot sends new clouds every time)
+                rng = np.random.default_rng([index, k])
+                fresh = {role: pts + rng.uniform(-1e-5, 1e-5, pts.shape).astype(pts.dtype) for role, pts in clouds.items()}
                 start = time.perf_counter()
                 try:
-                    reply = client.solve(task, clouds, request_id=request_id)
+                    reply = client.solve(task, fresh, request_id=request_id)
                 except RndfError as exc:
                     errors.append(str(exc))
                     continue
