@@ -112,6 +112,12 @@ def knn_edges(points: Tensor, k: int) -> tuple[Tensor, Tensor]:
     return edge, torch.cross(edge, centre, dim=-1)
 
 
+def _gram_form(a: Tensor, b: Tensor) -> Tensor:
+    """Per channel c, <a_c . f, b_c . f> for combinations a_c, b_c (C, 3) of a triple f = (edge,
+    point, edge x point), as coefficients (C, 4) of its Gram entries (|e|^2, |p|^2, |e x p|^2, e.p)."""
+    return torch.stack([a[:, 0] * b[:, 0], a[:, 1] * b[:, 1], a[:, 2] * b[:, 2], a[:, 0] * b[:, 1] + a[:, 1] * b[:, 0]], 1)
+
+
 def _dense(x: Tensor, layer: nn.Linear) -> Tensor:
     """layer(x) for x (..., W_in) as one addmm on a contiguous transposed weight: on CPU about
     20 % quicker than `nn.functional.linear` at the decoder's sizes (its transposed view takes a
@@ -146,7 +152,7 @@ class VNPointNetEncoder(nn.Module):
 
         Each of the layer's vectors, and its leaky-ReLU direction, is a combination of the
         triple's three vectors, so the ReLU's inner products are quadratic forms in the triple's
-        Gram matrix (four entries: edge and cross are orthogonal to each other and to the point)
+        Gram matrix (four entries: the cross product is orthogonal to the edge and to the point)
         and the average over neighbours is taken of the triple, not of C vectors: the same
         function, without forming the (B, C, 3, N, k) layer output."""
         edge, cross = knn_edges(points, self.k)
@@ -162,8 +168,7 @@ class VNPointNetEncoder(nn.Module):
             ],
             1,
         ).flatten(2)  # (B, 4, N k): |e|^2, |p|^2, |e x p|^2, e.p
-        form = lambda a, b: torch.stack([a[:, 0] * b[:, 0], a[:, 1] * b[:, 1], a[:, 2] * b[:, 2], a[:, 0] * b[:, 1] + a[:, 1] * b[:, 0]], 1)  # noqa: E731
-        dot, d_sq = torch.matmul(form(w, wd), gram), torch.matmul(form(wd, wd), gram)
+        dot, d_sq = torch.matmul(_gram_form(w, wd), gram), torch.matmul(_gram_form(wd, wd), gram)
         coef = ((self.edge[1].negative_slope - 1) * dot.clamp_max(0) / (d_sq + EPS)).view(B, -1, N, k)  # (B, C, N, k)
         # the mean over neighbours of coef * (edge, cross), as one batch of (C, k) @ (k, 6) products
         weighted = torch.matmul(coef.permute(0, 2, 1, 3), torch.cat([edge, cross], -1)) / k  # (B, N, C, 6)
