@@ -110,10 +110,13 @@ def load_task(path: Path) -> CompiledTask:
 
 
 class TaskRegistry:
-    """Tasks found in an ordered list of directories (the user's first, then the shipped ones)."""
+    """Tasks found in an ordered list of directories (the user's first, then the shipped ones).
+    A loaded task is kept until its file changes (reading and checking one takes 15-25 ms, a
+    few per cent of a solve); a re-taught task replaces its file, so it is read again."""
 
     def __init__(self, directories: list[Path]) -> None:
         self.directories = directories
+        self._loaded: dict[Path, tuple[tuple[int, int, int], CompiledTask]] = {}
 
     def paths(self) -> dict[str, Path]:
         found: dict[str, Path] = {}
@@ -126,4 +129,11 @@ class TaskRegistry:
         paths = self.paths()
         if name not in paths:
             raise NotFound(f"unknown task {name!r}; installed: {', '.join(sorted(paths)) or 'none'} (teach one with `rndf teach`)")
-        return load_task(paths[name])
+        path = paths[name]
+        stat = path.stat()
+        file_id = (stat.st_ino, stat.st_mtime_ns, stat.st_size)
+        kept = self._loaded.get(path)
+        if kept is None or kept[0] != file_id:
+            kept = (file_id, load_task(path))
+            self._loaded[path] = kept
+        return kept[1]

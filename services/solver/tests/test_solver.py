@@ -92,6 +92,21 @@ def test_corrupted_task_file_is_detected_and_never_used(taught, tmp_path):
     assert listed["bowl_small"].startswith("unusable")
 
 
+def test_the_registry_keeps_a_task_until_its_file_is_replaced(taught, tmp_path):
+    from dataclasses import replace
+
+    from rndf_solver.taskfile import TaskRegistry
+
+    core, _ = taught
+    save_task(core.registry.get("bowl_small"), tmp_path)
+    registry = TaskRegistry([tmp_path])
+    first = registry.get("bowl_small")
+    assert registry.get("bowl_small") is first
+    save_task(replace(first, demos=7), tmp_path)  # a re-teach: a new file renamed over the old
+    again = registry.get("bowl_small")
+    assert again is not first and again.demos == 7
+
+
 def test_sequence_stands_the_mug_up_then_puts_the_bowl_on_it(taught):
     """A relation to a fixed frame (the mug upright on the table at a spot), then bowl on mug on
     the mug as the first step left it: transforms composed from the initial clouds."""
