@@ -56,7 +56,14 @@ def render_table(figures: dict) -> str:
         lines += [f"| {name} | " + " | ".join(_fmt(r.get(c, "")) for c in cols) + " |" for name, r in rows.items()]
         return "\n".join(lines)
     flat = _flatten(figures)
-    return "\n".join(["| figure | value |", "|---|---|"] + [f"| {k} | {_fmt(v)} |" for k, v in flat.items()])
+    # a list of rows (e.g. the benchmark's throughput cells) gets a table of its own
+    tables = {k: v for k, v in flat.items() if isinstance(v, list) and v and all(isinstance(r, dict) for r in v)}
+    lines = ["| figure | value |", "|---|---|"] + [f"| {k} | {_fmt(v)} |" for k, v in flat.items() if k not in tables]
+    for name, rows in tables.items():
+        cols = list(dict.fromkeys(c for r in rows for c in r))
+        lines += ["", f"{name}:", "", "| " + " | ".join(cols) + " |", "|---" * len(cols) + "|"]
+        lines += ["| " + " | ".join(_fmt(r.get(c, "")) for c in cols) + " |" for r in rows]
+    return "\n".join(lines)
 
 
 # The paper's Table 1 (R-NDF, Simeonov et al. 2023; 100 trials, upright / arbitrary) and the best

@@ -51,3 +51,12 @@ def test_recordings_are_listed_with_how_to_open_them(tmp_path):
     text = render(tmp_path)
     assert "[bowl_on_mug_upright_trial3_failed](results/recordings/bowl_on_mug_upright_trial3_failed.rrd)" in text
     assert "rerun FILE.rrd" in text
+
+
+def test_a_list_of_rows_in_a_record_is_rendered_as_its_own_table(tmp_path):
+    rows = [{"clients": 1, "solves_per_s": 1.5}, {"clients": 4, "solves_per_s": 2.25}]
+    save_record(tmp_path / "bench.json", "bench", {"p50_s": 0.5, "throughput": {"task": "bowl_on_mug", "rows": rows}})
+    lines = render(tmp_path).splitlines()
+    assert "| p50_s | 0.5 |" in lines and "| throughput.task | bowl_on_mug |" in lines
+    header = lines.index("| clients | solves_per_s |")
+    assert lines[header - 2] == "throughput.rows:" and lines[header + 2 : header + 4] == ["| 1 | 1.5 |", "| 4 | 2.25 |"]
