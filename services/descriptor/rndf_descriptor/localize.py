@@ -79,12 +79,6 @@ def _skew_exp(w: Tensor) -> Tensor:
     return eye + s * K + (1 - c) * (K @ K)
 
 
-def _descriptor_loss(model: NDF, latent: Latent, points: Tensor, target: Tensor) -> Tensor:
-    """points (S, T, 3), target (T, D) -> (S,) mean L1 descriptor distance."""
-    desc = model.descriptors(latent, points)
-    return (desc - target[None]).abs().sum(-1).mean(-1)
-
-
 FD_STEP_M = 5e-4  # finite-difference step of the descriptor field's Jacobian (the field is smooth)
 
 
@@ -193,7 +187,7 @@ def localize(
         def screened(which: Tensor, points: np.ndarray) -> Tensor:  # summed loss of starts `which` at `points`
             with torch.no_grad():
                 pts = torch.einsum("sij,tj->sti", Rt[which], X[points]) + tt[which, None]
-                return torch.cat([_descriptor_loss(model, latent, chunk, Z[points]) for chunk in pts.split(128)]) * len(points)
+                return torch.cat([model.descriptor_l1(latent, chunk, Z[points]) for chunk in pts.split(128)]) * len(points)
 
         # on half the points first; the other half only for the starts that lead after the first
         # (a start among the best few on all points is almost always among the best eighth on half)
@@ -221,7 +215,7 @@ def localize(
         steps += 1
         R = _skew_exp(w) @ base_R
         pts = torch.einsum("sij,tj->sti", R, X[idx]) + t[:, None]
-        loss = _descriptor_loss(model, latent, pts, Z[idx])
+        loss = model.descriptor_l1(latent, pts, Z[idx])
         with torch.no_grad():
             improved = loss < best_loss * (1 - 1e-4)
             best_loss = torch.where(improved, loss, best_loss)

@@ -288,5 +288,18 @@ class NDF(nn.Module):
         scale = ((layers.norm(dim=-1, keepdim=True) + EPS) * layers.shape[-2] ** 0.5).reciprocal()
         return (layers * scale).flatten(-2)
 
+    def descriptor_l1(self, latent: Latent, queries: Tensor, target: Tensor) -> Tensor:
+        """queries (B, T, 3) metres, target (T, D) -> (B,) mean over the T queries of the L1
+        distance between their descriptors and the target's: `descriptors` layer by layer, so
+        no (B, T, D) descriptor tensor is formed (on CPU each layer's share stays in cache)."""
+        acts = self._activations(latent, queries)
+        layers = target.view(target.shape[0], len(acts), -1)
+        total = None
+        for k, a in enumerate(acts):
+            scale = ((a.norm(dim=-1, keepdim=True) + EPS) * len(acts) ** 0.5).reciprocal()
+            part = torch.addcmul(-layers[:, k], a, scale).abs().sum(-1)
+            total = part if total is None else total + part
+        return total.mean(-1)
+
     def forward(self, points: Tensor, queries: Tensor) -> Tensor:
         return self.sdf(self.encode(points), queries)

@@ -95,6 +95,17 @@ def test_the_pooled_edge_layer_is_the_edge_layer_on_every_edge_averaged(model):
     torch.testing.assert_close(pooled, explicit, atol=1e-5 * float(explicit.abs().max()), rtol=1e-4)
 
 
+def test_descriptor_l1_is_the_l1_distance_of_the_descriptors(model):
+    """The search's loss, formed layer by layer, equals the mean L1 distance of the full
+    descriptors to the target, for several query sets sharing one latent."""
+    latent = model.encode(torch.from_numpy(_mug_cloud()[None]))
+    queries = torch.from_numpy(np.random.default_rng(4).normal(0, 0.05, (6, 20, 3)).astype(np.float32))
+    target = torch.from_numpy(np.random.default_rng(5).normal(0, 0.05, (20, model.cfg.descriptor_dim)).astype(np.float32))
+    with torch.no_grad():
+        full = (model.descriptors(latent, queries) - target[None]).abs().sum(-1).mean(-1)
+        torch.testing.assert_close(model.descriptor_l1(latent, queries, target), full, rtol=1e-5, atol=1e-6)
+
+
 def test_density_normalisation_removes_the_render_density():
     """The same surface seen densely (near camera) and sparsely (far): after normalisation the
     clouds cover the surface the same way."""
