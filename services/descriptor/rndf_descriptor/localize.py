@@ -102,18 +102,22 @@ def _polish(model: NDF, latent: Latent, X: Tensor, Z: Tensor, R: Tensor, t: Tens
     best_r = best_G = None  # residuals and Jacobian at each start's best pose
     for step_index in range(steps + 1):
         p = torch.einsum("sij,tj->sti", R, X) + t[:, None]
-        f, G = _field_and_jacobian(model, latent, p)
-        r = f - Z[None]
-        loss = r.abs().sum(-1).mean(-1)
+        last = step_index == steps
+        if last:  # the last poses need only their loss, not the field's Jacobian
+            loss = model.descriptor_l1(latent, p, Z)
+        else:
+            f, G = _field_and_jacobian(model, latent, p)
+            r = f - Z[None]
+            loss = r.abs().sum(-1).mean(-1)
         better = loss < best_loss
         damping = torch.where(better, damping / 3, damping * 4)
         best_R[better], best_t[better], best_loss[better] = R[better], t[better], loss[better]
+        if last:
+            break
         if best_r is None:
             best_r, best_G = r, G
         else:
             best_r[better], best_G[better] = r[better], G[better]
-        if step_index == steps:
-            break
         # from the best pose so far (a worse step is retaken with more damping)
         R, t = best_R.clone(), best_t.clone()
         p = torch.einsum("sij,tj->sti", R, X) + t[:, None]
