@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -466,7 +467,7 @@ def demo(
         session = None
     try:
         if session is None:  # no complete stack running: bring one up for this episode
-            print("starting the stack (router + services)...", flush=True)
+            print("starting the stack (router + services)...", file=sys.stderr, flush=True)  # stdout: the --json outcome alone
             shared = {}
             if record_dir:  # the services join the episode's recording, one .rrd per process
                 shared = {"RNDF_RERUN": f"save:{Path(record_dir) / 'services'}", "RNDF_RECORDING_ID": f"rndf-demo-{task}-{seed}"}
