@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from rndf_descriptor.batching import Batcher
+from rndf_descriptor.config import DescriptorConfig
 from rndf_descriptor.density import cloud_hypotheses
 from rndf_descriptor.energy import EnergyConfig, PairEnergy, Term, refine, train_energy
 from rndf_descriptor.localize import LocalizeConfig, localize
@@ -56,11 +57,11 @@ class DescriptorCore:
     def __init__(
         self,
         weights: str | Path = "",
-        device: str = "auto",
-        min_points: int = 32,
+        device: str = DescriptorConfig.device,  # the service's defaults, for tools and tests built without a config
+        min_points: int = DescriptorConfig.min_points,
         search: LocalizeConfig = LocalizeConfig(),
         energy: EnergyConfig = EnergyConfig(),
-        latent_hypotheses: int = 4,
+        latent_hypotheses: int = DescriptorConfig.latent_hypotheses,
     ) -> None:
         if latent_hypotheses < 1:
             raise ValueError(f"latent_hypotheses: must be at least 1, got {latent_hypotheses}")
