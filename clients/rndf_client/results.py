@@ -48,21 +48,24 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def _grid(rows: list[dict], names: list[str] | None = None) -> list[str]:
+    """Markdown table lines: a column per key any row has, and a first column of row names if given."""
+    cols = list(dict.fromkeys(c for r in rows for c in r))
+    lead = [("| " if names else "") + "| " + " | ".join(cols) + " |", "|---" * (len(cols) + bool(names)) + "|"]
+    return lead + [
+        (f"| {names[i]} " if names else "") + "| " + " | ".join(_fmt(r.get(c, "")) for c in cols) + " |" for i, r in enumerate(rows)
+    ]
+
+
 def render_table(figures: dict) -> str:
     if figures and all(isinstance(v, dict) for v in figures.values()):
-        rows = {k: _flatten(v) for k, v in figures.items()}
-        cols = list(dict.fromkeys(c for r in rows.values() for c in r))
-        lines = ["| | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
-        lines += [f"| {name} | " + " | ".join(_fmt(r.get(c, "")) for c in cols) + " |" for name, r in rows.items()]
-        return "\n".join(lines)
+        return "\n".join(_grid([_flatten(v) for v in figures.values()], list(figures)))
     flat = _flatten(figures)
     # a list of rows (e.g. the benchmark's throughput cells) gets a table of its own
     tables = {k: v for k, v in flat.items() if isinstance(v, list) and v and all(isinstance(r, dict) for r in v)}
     lines = ["| figure | value |", "|---|---|"] + [f"| {k} | {_fmt(v)} |" for k, v in flat.items() if k not in tables]
     for name, rows in tables.items():
-        cols = list(dict.fromkeys(c for r in rows for c in r))
-        lines += ["", f"{name}:", "", "| " + " | ".join(cols) + " |", "|---" * len(cols) + "|"]
-        lines += ["| " + " | ".join(_fmt(r.get(c, "")) for c in cols) + " |" for r in rows]
+        lines += ["", f"{name}:", "", *_grid(rows)]
     return "\n".join(lines)
 
 

@@ -29,6 +29,12 @@ def normalize_density(points: np.ndarray, n_points: int = DEFAULT_POINTS, seed: 
     return out
 
 
+def fit_points(points: np.ndarray) -> np.ndarray:
+    """(N, 3) -> (FIT_POINTS, 3): the points a cloud's latent hypotheses are scored at, which
+    the refinement also measures penetration at."""
+    return normalize_density(points, FIT_POINTS, seed=1)
+
+
 def cloud_hypotheses(points: np.ndarray, n_points: int, count: int) -> tuple[np.ndarray, np.ndarray]:
     """(N, 3) -> (count, n_points, 3) encoder inputs and (FIT_POINTS, 3) points to score them at:
     the whole cloud density-normalised, then count - 1 random subsets (HYPOTHESIS_KEEP of its
@@ -38,9 +44,9 @@ def cloud_hypotheses(points: np.ndarray, n_points: int, count: int) -> tuple[np.
     points = np.asarray(points, np.float32)
     rng = np.random.default_rng(0)
     subsets = [points[rng.random(len(points)) < HYPOTHESIS_KEEP] for _ in range(count - 1)]
-    fit_points = normalize_density(points, FIT_POINTS, seed=1) if count > 1 else np.zeros((0, 3), np.float32)
+    fit = fit_points(points) if count > 1 else np.zeros((0, 3), np.float32)
     # farthest-point sampling is greedy: its first n_points picks of the whole cloud are among the
     # first FIT_POINTS, so sampling those again gives the same points at a fraction of the cost
-    whole = fit_points if len(points) >= FIT_POINTS >= n_points and count > 1 else points
+    whole = fit if len(points) >= FIT_POINTS >= n_points and count > 1 else points
     hypotheses = np.stack([normalize_density(s if len(s) >= 3 else points, n_points) for s in [whole, *subsets]])
-    return hypotheses, fit_points
+    return hypotheses, fit

@@ -33,7 +33,7 @@ import torch
 from scipy.spatial.transform import Rotation
 from torch import Tensor, nn
 
-from rndf_descriptor.density import FIT_POINTS, cloud_hypotheses, normalize_density
+from rndf_descriptor.density import cloud_hypotheses, fit_points, normalize_density
 from rndf_descriptor.localize import _skew_exp
 from rndf_descriptor.model import NDF, Latent
 
@@ -327,8 +327,8 @@ def refine(
     B's cloud in its start pose, `latent_B` its encoding; each learned term gets B's own
     descriptors at the points the energy sums over. With a `pool`, halves of the candidates are
     refined at once (each candidate's descent is its own). Penetration is measured at
-    `penetration_points` of B's start cloud (default: its FIT_POINTS density-normalised points,
-    as `cloud_hypotheses` forms them)."""
+    `penetration_points` of B's start cloud (default: its `density.fit_points`, the points its
+    latent hypotheses are scored at)."""
     device = latent_B.z.device
     pts = torch.from_numpy(normalize_density(points_B, n_points)).to(device)
     with torch.no_grad():
@@ -338,7 +338,7 @@ def refine(
     if steps_from is None and collision_weight == 0:
         steps = 0  # nothing to descend on: the poses are only judged (energy 0, penetration)
     if penetration_points is None:
-        penetration_points = torch.from_numpy(normalize_density(points_B, FIT_POINTS, seed=1)).to(device)
+        penetration_points = torch.from_numpy(fit_points(points_B)).to(device)
 
     def refine_some(which: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         start = _posed(poses[which], pts)

@@ -229,6 +229,12 @@ class InvariantDecoder(nn.Module):
         return self.fc_out(torch.relu(acts[-1]))[..., 0]
 
 
+def _layer_scale(activations: Tensor, layers: int) -> Tensor:
+    """The factor that makes one layer's block of a descriptor unit-norm / sqrt(layers): every
+    layer weighs the same, the whole descriptor has norm 1."""
+    return ((activations.norm(dim=-1, keepdim=True) + EPS) * layers**0.5).reciprocal()
+
+
 @dataclass
 class Latent:
     """An encoded cloud: z (B, C, 3) in model units plus the centre (B, 3) in metres."""
@@ -285,8 +291,7 @@ class NDF(nn.Module):
     def descriptors(self, latent: Latent, queries: Tensor) -> Tensor:
         """queries (B, T, 3) metres -> (B, T, D) descriptors (D = cfg.descriptor_dim)."""
         layers = torch.stack(self._activations(latent, queries), -2)  # (B, T, L, W)
-        scale = ((layers.norm(dim=-1, keepdim=True) + EPS) * layers.shape[-2] ** 0.5).reciprocal()
-        return (layers * scale).flatten(-2)
+        return (layers * _layer_scale(layers, layers.shape[-2])).flatten(-2)
 
     def descriptor_l1(self, latent: Latent, queries: Tensor, target: Tensor) -> Tensor:
         """queries (B, T, 3) metres, target (T, D) -> (B,) mean over the T queries of the L1
@@ -296,8 +301,7 @@ class NDF(nn.Module):
         layers = target.view(target.shape[0], len(acts), -1)
         total = None
         for k, a in enumerate(acts):
-            scale = ((a.norm(dim=-1, keepdim=True) + EPS) * len(acts) ** 0.5).reciprocal()
-            part = torch.addcmul(-layers[:, k], a, scale).abs().sum(-1)
+            part = torch.addcmul(-layers[:, k], a, _layer_scale(a, len(acts))).abs().sum(-1)
             total = part if total is None else total + part
         return total.mean(-1)
 
