@@ -18,6 +18,9 @@ class DescriptorConfig(ServiceConfig):
     # each cloud encoded whole and from this many - 1 half-subsets; a subset's latent is kept
     # only when it fits the cloud clearly better (1: the whole cloud only); docs/DESIGN.md "The NDF"
     latent_hypotheses: int = 4
+    # searches and refinement parts run in this many worker processes (0: in the request's
+    # thread): two stages in two threads serialise on the GIL (rndf_descriptor/processes.py)
+    processes: int = 2
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -26,3 +29,5 @@ class DescriptorConfig(ServiceConfig):
         for name in ("threads", "min_points", "latent_hypotheses"):
             if getattr(self, name) < 1:
                 raise ValueError(f"DescriptorConfig.{name}: must be at least 1, got {getattr(self, name)}")
+        if self.processes < 0:
+            raise ValueError(f"DescriptorConfig.processes: must be >= 0, got {self.processes}")

@@ -11,7 +11,7 @@ import threading
 import time
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +23,7 @@ from rndf_descriptor.density import cloud_hypotheses
 from rndf_descriptor.energy import EnergyConfig, PairEnergy, Term, refine, train_energy
 from rndf_descriptor.localize import LocalizeConfig, localize
 from rndf_descriptor.model import NDF, Latent
+from rndf_descriptor.processes import WorkerPool
 from rndf_descriptor.weights import load_category_models
 from rndf_protocol.errors import InvalidArgument, Unavailable
 from rndf_protocol.messages import (
@@ -53,6 +54,25 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+@dataclass(frozen=True)
+class RefinePart:
+    """A share of a refinement's candidates with everything it needs as arrays, so that a
+    worker process refines it as well as a thread does."""
+
+    category_B: str
+    latent_B: tuple[np.ndarray, np.ndarray]  # z (1, C, 3), centre (1, 3)
+    points_B: np.ndarray  # (N, 3), B's start cloud
+    fit_B: np.ndarray | None  # (M, 3): where penetration is measured (None: sampled from points_B)
+    poses: np.ndarray  # (S, 4, 4)
+    terms: list[tuple[str, tuple[np.ndarray, np.ndarray], np.ndarray | None, int, float]]  # category, latent, energy, hidden, weight
+    collision_weight: float
+    steps: int
+
+
+def _arrays(latent: Latent) -> tuple[np.ndarray, np.ndarray]:
+    return latent.z.cpu().numpy(), latent.centre.cpu().numpy()
+
+
 class DescriptorCore:
     def __init__(
         self,
@@ -62,13 +82,16 @@ class DescriptorCore:
         search: LocalizeConfig = LocalizeConfig(),
         energy: EnergyConfig = EnergyConfig(),
         latent_hypotheses: int = DescriptorConfig.latent_hypotheses,
+        processes: int = 0,  # tools and tests compute in-thread; the service's config sets its workers
     ) -> None:
         if latent_hypotheses < 1:
             raise ValueError(f"latent_hypotheses: must be at least 1, got {latent_hypotheses}")
+        if processes < 0:
+            raise ValueError(f"processes: must be >= 0, got {processes}")
         self.device = resolve_device(device)
         # each cloud is encoded whole and from latent_hypotheses - 1 subsets (`NDF.encode_best`)
         self.latent_hypotheses = latent_hypotheses
-        self.search = search
+        self.search_cfg = search
         self.energy = energy
         self.batcher = Batcher()
         # a refinement's candidates, in two halves at once: with torch on one thread per request
@@ -78,6 +101,27 @@ class DescriptorCore:
         self._latents: OrderedDict[tuple, tuple[Latent, torch.Tensor]] = OrderedDict()  # with the fit points
         self._latents_lock = threading.Lock()
         self.models: dict[str, tuple[NDF, str]] = load_category_models(weights, self.device)
+        # searches and refinement parts in worker processes (`processes` module: the GIL), each
+        # computing on as many torch threads as this process does
+        settings = {
+            "weights": str(weights),
+            "device": self.device.type,
+            "min_points": min_points,
+            "search": search,
+            "energy": energy,
+            "latent_hypotheses": latent_hypotheses,
+        }
+        self._workers = WorkerPool(processes, settings, torch.get_num_threads()) if processes else None
+
+    def wait_ready(self, timeout: float = 120.0) -> None:
+        """Block until the worker processes (if any) have started and warmed up."""
+        if self._workers is not None:
+            self._workers.wait_ready(timeout)
+
+    def close(self) -> None:
+        if self._workers is not None:
+            self._workers.close()
+        self._halves.shutdown(wait=False)
 
     @property
     def categories(self) -> list[str]:
@@ -116,8 +160,7 @@ class DescriptorCore:
         """-> model, latent, the cloud's FIT_POINTS density-normalised points (empty with one
         hypothesis), descriptors at `queries`, version; a cloud encoded recently is looked up."""
         model, version = self.model(category)
-        points = np.ascontiguousarray(self.check(points))
-        key = (version, points.shape, points.dtype.str, hashlib.blake2b(points.tobytes(), digest_size=16).digest())
+        key = self._key(version, points)
         q = None if queries is None else torch.as_tensor(np.asarray(queries, np.float32), device=self.device)[None]
         with self._latents_lock:
             kept = self._latents.get(key)
@@ -131,11 +174,18 @@ class DescriptorCore:
                 return model, latent, fit_points, model.descriptors(latent, q), version
         hypotheses, fit_points = self.prepare(points, model)
         latent, desc = self.batcher.submit(model, hypotheses, fit_points, q)
+        self._keep(key, latent, fit_points)
+        return model, latent, fit_points, desc, version
+
+    def _key(self, version: str, points: np.ndarray) -> tuple:
+        points = np.ascontiguousarray(self.check(points))
+        return (version, points.shape, points.dtype.str, hashlib.blake2b(points.tobytes(), digest_size=16).digest())
+
+    def _keep(self, key: tuple, latent: Latent, fit_points: torch.Tensor) -> None:
         with self._latents_lock:
             self._latents[key] = (latent, fit_points)
             while len(self._latents) > LATENT_CACHE:
                 self._latents.popitem(last=False)
-        return model, latent, fit_points, desc, version
 
     def latent(self, category: str, points: np.ndarray, queries: np.ndarray | None = None) -> tuple[NDF, Latent, torch.Tensor | None, str]:
         """Encode (and describe `queries`), batched with concurrent callers; a cloud encoded
@@ -153,19 +203,26 @@ class DescriptorCore:
         _, _, desc, version = self.latent(req.category, req.points, req.queries)
         return DescriptorsReply(desc[0].cpu().numpy(), version)
 
-    def localize(self, req: LocalizeRequest) -> LocalizeReply:
+    def _checked_search(self, req: LocalizeRequest) -> tuple[NDF, str]:
+        model, version = self.model(req.category)
+        self.check(req.points)
         if len(req.query_points) == 0:
             raise InvalidArgument("query_points: at least one query point is needed")
         if len(req.query_points) != len(req.target_descriptors):
             raise InvalidArgument(f"target_descriptors: {len(req.target_descriptors)} rows for {len(req.query_points)} query points")
-        if req.starts < 0:
-            raise InvalidArgument(f"starts: must be >= 0, got {req.starts}")
-        model, latent, _, version = self.latent(req.category, req.points)
         if req.target_descriptors.shape[1] != model.cfg.descriptor_dim:
             raise InvalidArgument(
                 f"target_descriptors: {req.target_descriptors.shape[1]} columns, this model's descriptors have {model.cfg.descriptor_dim}"
             )
-        cfg = replace(self.search, seed=req.seed, **({"screen_starts": req.starts} if req.starts else {}))
+        if req.starts < 0:
+            raise InvalidArgument(f"starts: must be >= 0, got {req.starts}")
+        return model, version
+
+    def search(self, req: LocalizeRequest) -> tuple[LocalizeReply, Latent, torch.Tensor]:
+        """`localize` in this thread -> the reply, and the latent and fit points searched on."""
+        self._checked_search(req)
+        model, latent, fit_points, _, version = self._encoded(req.category, req.points, None)
+        cfg = replace(self.search_cfg, seed=req.seed, **({"screen_starts": req.starts} if req.starts else {}))
         result = localize(
             model,
             latent,
@@ -175,7 +232,19 @@ class DescriptorCore:
             cfg,
             req.reference.matrix if req.reference else None,
         )
-        return LocalizeReply(result.poses, result.losses, version, {**result.timings, "steps": float(result.steps_run)})
+        return LocalizeReply(result.poses, result.losses, version, {**result.timings, "steps": float(result.steps_run)}), latent, fit_points
+
+    def localize(self, req: LocalizeRequest) -> LocalizeReply:
+        if self._workers is None:
+            return self.search(req)[0]
+        _, version = self._checked_search(req)
+        reply, z, centre, fit_points = self._workers.search(req)
+        # kept, so that the refinement that follows finds the latent
+        self._keep(self._key(version, req.points), self._latent_of((z, centre)), torch.from_numpy(fit_points).to(self.device))
+        return reply
+
+    def _latent_of(self, arrays: tuple[np.ndarray, np.ndarray]) -> Latent:
+        return Latent(torch.from_numpy(arrays[0]).to(self.device), torch.from_numpy(arrays[1]).to(self.device))
 
     def train_energy(self, req: EnergyTrainRequest) -> EnergyTrainReply:
         if not req.demos:
@@ -201,28 +270,63 @@ class DescriptorCore:
         if req.steps < 0 or req.collision_weight < 0:
             raise InvalidArgument("steps and collision_weight: must be >= 0")
         points_B = self.check(req.points)
-        model_B, latent_B, fit_B, _, version_B = self._encoded(req.category, points_B, None)
+        _, latent_B, fit_B, _, version_B = self._encoded(req.category, points_B, None)
         terms, versions = [], []
         for i, term in enumerate(req.terms):
             model_A, latent, _, version_A = self.latent(term.category, self.check(term.points, f"terms[{i}].points"))
             energy = None
             if term.parameters is not None and len(term.parameters):
                 try:
-                    energy = PairEnergy.from_flat(model_A.cfg.descriptor_dim, term.hidden, term.parameters, self.device)
+                    PairEnergy.from_flat(model_A.cfg.descriptor_dim, term.hidden, term.parameters)  # checked here, built where it runs
                 except ValueError as exc:
                     raise InvalidArgument(f"terms[{i}].{exc}") from None
-            terms.append(Term(model_A, latent, energy, None, term.weight))
+                energy = np.asarray(term.parameters, np.float32)
+            terms.append((term.category, _arrays(latent), energy, term.hidden, term.weight))
             versions.append(pair_version(version_A, version_B))
-        poses, energies, order, through = refine(
+        poses = np.asarray(req.poses, np.float64)
+        # two parts at once, one on each core: each candidate's descent is its own
+        parts = [
+            RefinePart(
+                req.category,
+                _arrays(latent_B),
+                points_B,
+                fit_B.cpu().numpy() if len(fit_B) else None,  # the points its hypotheses were scored at: no second sampling
+                poses[which],
+                terms,
+                req.collision_weight,
+                req.steps or self.energy.refine_steps,
+            )
+            for which in np.array_split(np.arange(len(poses)), min(2, len(poses)))
+        ]
+        done = self._workers.refine_parts(parts) if self._workers is not None else list(self._halves.map(self.refine_part, parts))
+        out, energies, through = (np.concatenate(part) for part in zip(*done, strict=True))
+        order = np.argsort(energies, kind="stable")
+        return RefineReply(
+            out[order],
+            energies[order],
+            ",".join(dict.fromkeys(versions)),
+            {"refine_s": time.perf_counter() - started},
+            order,
+            through[order],
+        )
+
+    def refine_part(self, part: RefinePart) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One part's candidates refined in this thread -> (poses, energies, penetration) in its order."""
+        model_B, _ = self.model(part.category_B)
+        terms = []
+        for category, latent, parameters, hidden, weight in part.terms:
+            model_A, _ = self.model(category)
+            energy = None if parameters is None else PairEnergy.from_flat(model_A.cfg.descriptor_dim, hidden, parameters, self.device)
+            terms.append(Term(model_A, self._latent_of(latent), energy, None, weight))
+        fit_B = None if part.fit_B is None else torch.from_numpy(part.fit_B).to(self.device)
+        return refine(
             terms,
             model_B,
-            latent_B,
-            points_B,
-            np.asarray(req.poses, np.float64),
-            req.collision_weight,
-            req.steps or self.energy.refine_steps,
+            self._latent_of(part.latent_B),
+            part.points_B,
+            part.poses,
+            part.collision_weight,
+            part.steps,
             self.energy.points,
-            self._halves,
-            fit_B if len(fit_B) else None,  # the points its hypotheses were scored at: no second sampling
+            fit_B,
         )
-        return RefineReply(poses, energies, ",".join(dict.fromkeys(versions)), {"refine_s": time.perf_counter() - started}, order, through)

@@ -25,7 +25,6 @@ random plane dropped). Refinement takes as many steps as training unrolls.
 from __future__ import annotations
 
 import time
-from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import numpy as np
@@ -319,14 +318,13 @@ def refine(
     collision_weight: float,
     steps: int,
     n_points: int = 64,
-    pool: Executor | None = None,
     penetration_points: Tensor | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Candidate poses (S, 4, 4) of B (start -> final) refined on the summed energy ->
-    (poses, energies, each one's index in `poses`, penetration), lowest energy first. `points_B`:
+    (poses, energies, penetration), in the order of `poses`. Each candidate's descent is its
+    own, so parts of a set refined apart (at once) give what the whole set gives. `points_B`:
     B's cloud in its start pose, `latent_B` its encoding; each learned term gets B's own
-    descriptors at the points the energy sums over. With a `pool`, halves of the candidates are
-    refined at once (each candidate's descent is its own). Penetration is measured at
+    descriptors at the points the energy sums over. Penetration is measured at
     `penetration_points` of B's start cloud (default: its `density.fit_points`, the points its
     latent hypotheses are scored at)."""
     device = latent_B.z.device
@@ -339,30 +337,19 @@ def refine(
         steps = 0  # nothing to descend on: the poses are only judged (energy 0, penetration)
     if penetration_points is None:
         penetration_points = torch.from_numpy(fit_points(points_B)).to(device)
-
-    def refine_some(which: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        start = _posed(poses[which], pts)
-        w, t, centre, _ = descend(terms, steps_from, start, steps, collision_weight, False)
-        with torch.no_grad():
-            R = _skew_exp(w)
-            final = total_energy(terms, _moved(start, w, t, centre), collision_weight).cpu().numpy()
-        # the refinement moves B's points by x -> R (x - c) + c + t, i.e. a world-frame delta
-        Rn, tn, cn = R.detach().cpu().numpy(), t.detach().cpu().numpy(), centre[:, 0].detach().cpu().numpy()
-        delta = np.tile(np.eye(4), (len(which), 1, 1))
-        delta[:, :3, :3] = Rn
-        delta[:, :3, 3] = cn - np.einsum("sij,sj->si", Rn, cn) + tn
-        out = delta @ poses[which]
-        U, _, Vt = np.linalg.svd(out[:, :3, :3])
-        out[:, :3, :3] = U @ Vt
-        with torch.no_grad():
-            through = penetration(terms, _posed(out, penetration_points)).cpu().numpy()
-        return out, final, through
-
-    index = np.arange(len(poses))
-    if pool is None or len(poses) < 2:
-        done = [refine_some(index)]
-    else:
-        done = list(pool.map(refine_some, np.array_split(index, 2)))
-    out, final, through = (np.concatenate(part) for part in zip(*done, strict=True))
-    order = np.argsort(final, kind="stable")
-    return out[order], final[order].astype(np.float64), order, through[order].astype(np.float64)
+    start = _posed(poses, pts)
+    w, t, centre, _ = descend(terms, steps_from, start, steps, collision_weight, False)
+    with torch.no_grad():
+        R = _skew_exp(w)
+        final = total_energy(terms, _moved(start, w, t, centre), collision_weight).cpu().numpy()
+    # the refinement moves B's points by x -> R (x - c) + c + t, i.e. a world-frame delta
+    Rn, tn, cn = R.detach().cpu().numpy(), t.detach().cpu().numpy(), centre[:, 0].detach().cpu().numpy()
+    delta = np.tile(np.eye(4), (len(poses), 1, 1))
+    delta[:, :3, :3] = Rn
+    delta[:, :3, 3] = cn - np.einsum("sij,sj->si", Rn, cn) + tn
+    out = delta @ poses
+    U, _, Vt = np.linalg.svd(out[:, :3, :3])
+    out[:, :3, :3] = U @ Vt
+    with torch.no_grad():
+        through = penetration(terms, _posed(out, penetration_points)).cpu().numpy()
+    return out, final.astype(np.float64), through.astype(np.float64)

@@ -17,7 +17,8 @@ from rndf_protocol.transport import run_service
 def main(argv: list[str] | None = None) -> None:
     cfg = load_service_config(DescriptorConfig, "descriptor", Path(__file__).with_name("config.toml"), argv)
     torch.set_num_threads(cfg.threads)
-    core = DescriptorCore(cfg.weights, cfg.device, cfg.min_points, latent_hypotheses=cfg.latent_hypotheses)
+    core = DescriptorCore(cfg.weights, cfg.device, cfg.min_points, latent_hypotheses=cfg.latent_hypotheses, processes=cfg.processes)
+    core.wait_ready()  # the workers warmed up before the service announces itself
     verbs = {
         "encode": (EncodeRequest, core.encode),
         "descriptors": (DescriptorsRequest, core.descriptors),

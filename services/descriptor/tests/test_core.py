@@ -167,3 +167,45 @@ def test_a_cloud_seen_again_is_not_encoded_again(monkeypatch):
     assert len(encodes) == 1, "the same points (another array) reuse the latent"
     core.descriptors(DescriptorsRequest("mug", cloud + 0.001, cloud[:7]))
     assert len(encodes) == 2, "moved points are a new cloud"
+
+
+def test_worker_processes_answer_as_the_request_thread_does_and_survive_a_killed_worker(core):
+    """Searches and refinement parts in worker processes: the same poses as in-thread, the
+    searched latent kept for the refinement, bad input refused before it is sent, and a killed
+    worker a typed error after which the pool works again."""
+    import os
+    import signal
+
+    from rndf_protocol import Unavailable
+    from rndf_protocol.messages import EnergyTerm, RefineRequest
+
+    cloud = _cloud("mug", 1040)
+    query = make_object("mug", 1040).keypoints["handle_centre"] + np.random.default_rng(6).normal(0, 0.015, (64, 3))
+    target = core.descriptors(DescriptorsRequest("mug", cloud, query)).descriptors
+    moved = Rotation.from_euler("xyz", [0.4, 0.2, -1.3]).apply(cloud) + [0.1, 0.0, 0.05]
+    search = LocalizeRequest("mug", moved, query, target, seed=2)
+    rim = _cloud("bowl", 1041)
+    candidates = np.tile(np.eye(4), (3, 1, 1))
+    candidates[:, :3, 3] = np.random.default_rng(7).normal(0, 0.01, (3, 3))
+    refine = RefineRequest("bowl", rim, candidates, [EnergyTerm("mug", moved)], collision_weight=1.0)
+    in_thread = core.localize(search), core.refine(refine)
+
+    workers = DescriptorCore(device="cpu", processes=2)
+    try:
+        workers.wait_ready()
+        found = workers.localize(search)
+        np.testing.assert_array_equal(found.poses, in_thread[0].poses)
+        np.testing.assert_array_equal(found.losses, in_thread[0].losses)
+        assert len(workers._latents) == 1, "the searched latent is kept for the refinement"
+        refined = workers.refine(refine)
+        np.testing.assert_array_equal(refined.poses, in_thread[1].poses)
+        np.testing.assert_array_equal(refined.order, in_thread[1].order)
+        with pytest.raises(InvalidArgument, match="NaN"):
+            workers.localize(LocalizeRequest("mug", np.full((100, 3), np.nan), query, target))
+        for pid in workers._workers.pids():
+            os.kill(pid, signal.SIGKILL)
+        with pytest.raises(Unavailable, match="worker process died"):
+            workers.localize(search)
+        np.testing.assert_array_equal(workers.localize(search).poses, in_thread[0].poses)
+    finally:
+        workers.close()

@@ -76,9 +76,7 @@ def test_refine_ranks_candidates_by_energy_and_improves_a_shifted_pose(core, fit
     assert moved_from_shift < gap(shifted), "refinement moved no candidate closer to the demonstrated pose"
 
 
-def test_refining_in_two_halves_at_once_gives_what_one_batch_gives(core, fitted, bowl_on_mug):
-    from concurrent.futures import ThreadPoolExecutor
-
+def test_refining_in_parts_at_once_gives_what_one_batch_gives(core, fitted, bowl_on_mug):
     from rndf_descriptor.energy import PairEnergy, Term, refine
 
     cats, demos = bowl_on_mug
@@ -87,15 +85,18 @@ def test_refining_in_two_halves_at_once_gives_what_one_batch_gives(core, fitted,
     poses = np.stack([demo.T_B.matrix] * 5)
     poses[:, :3, 3] += rng.normal(0, 0.02, (5, 3))
     model_A, latent_A, _, _ = core.latent(cats["A"], demo.cloud_A)
-    model_B, latent_B, _, _ = core.latent(cats["B"], demo.cloud_B)
+    model_B, latent_B, fit_B, _, _ = core._encoded(cats["B"], demo.cloud_B, None)
     energy = PairEnergy.from_flat(model_A.cfg.descriptor_dim, fitted.hidden, fitted.parameters)
-    terms = [Term(model_A, latent_A, energy, None)]
-    one = refine(terms, model_B, latent_B, demo.cloud_B, poses, 0.0, 5)
-    with ThreadPoolExecutor(2) as pool:
-        halves = refine(terms, model_B, latent_B, demo.cloud_B, poses, 0.0, 5, pool=pool)
-    np.testing.assert_array_equal(halves[2], one[2])  # the same order of the same candidates
-    for a, b in zip(halves, one, strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+    one_poses, one_energies, one_through = refine(
+        [Term(model_A, latent_A, energy, None)], model_B, latent_B, demo.cloud_B, poses, 0.0, 30, penetration_points=fit_B
+    )
+    reply = core.refine(
+        RefineRequest(cats["B"], demo.cloud_B, poses, [EnergyTerm(cats["A"], demo.cloud_A, fitted.parameters, fitted.hidden)])
+    )
+    np.testing.assert_array_equal(reply.order, np.argsort(one_energies, kind="stable"))  # the same order of the same candidates
+    np.testing.assert_allclose(reply.poses, one_poses[reply.order], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(reply.energies, one_energies[reply.order], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(reply.penetration, one_through[reply.order], rtol=1e-4, atol=1e-5)
 
 
 def test_collision_term_moves_B_off_A(core, bowl_on_mug):

@@ -1,7 +1,7 @@
 """`rndf bench`: solve latency and success with the default search and with the reference
 settings (10 starts x 500 query points x 650 Adam steps per stage), on the same trials, in one
-run (solver and descriptor cores in this process, so the figures are the compute, not the
-network)."""
+run (solver and descriptor cores in this process, the searches in the descriptor service's
+worker processes as the service runs them, so the figures are the compute, not the network)."""
 
 from __future__ import annotations
 
@@ -33,13 +33,16 @@ def bench(task: str, trials: int, seed: int = 0, task_dir: str = "", device: str
     from rndf_descriptor.localize import LocalizeConfig
     from rndf_solver.core import SHIPPED_TASKS, SolverCore
 
-    torch.set_num_threads(DescriptorConfig().threads)  # as the descriptor service computes
+    service = DescriptorConfig()
+    torch.set_num_threads(service.threads)  # as the descriptor service computes, in its worker processes too
 
     tasks = Path(task_dir).expanduser() if task_dir else SHIPPED_TASKS
     out: dict = {}
     warmed = False
     for name, search in (("default", LocalizeConfig()), ("reference", LocalizeConfig.reference())):
-        core = SolverCore(DescriptorCore(device=device, search=search), tasks)
+        descriptor = DescriptorCore(device=device, search=search, processes=service.processes)
+        descriptor.wait_ready()
+        core = SolverCore(descriptor, tasks)
         latencies: list[float] = []
 
         def timed(req, core=core, latencies=latencies):
@@ -56,6 +59,7 @@ def bench(task: str, trials: int, seed: int = 0, task_dir: str = "", device: str
         ticks = _cpu_ticks()
         result = run_trials(task, "upright", trials, seed, timed)
         after = _cpu_ticks()
+        descriptor.close()
         out[name] = {
             "p50_s": float(np.percentile(latencies, 50)),
             "p95_s": float(np.percentile(latencies, 95)),
@@ -66,6 +70,9 @@ def bench(task: str, trials: int, seed: int = 0, task_dir: str = "", device: str
             out[name]["cpu_steal_share"] = (after[0] - ticks[0]) / (after[1] - ticks[1])
     out["speedup"] = out["reference"]["p50_s"] / out["default"]["p50_s"]
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    # the largest of the worker processes (the service runs `processes` of them beside itself)
+    out["worker_peak_rss_mb"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    out["processes"] = service.processes
     out["task"] = task
     out["device"] = device
     return out
