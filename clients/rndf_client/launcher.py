@@ -21,6 +21,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from rndf_protocol.stopping import StopSignal
 from rndf_protocol.transport import SessionConfig, live_services, open_session
 
 log = logging.getLogger("rndf.launcher")
@@ -175,9 +176,9 @@ class Launcher:
                 log.info("service %s restarted (pid %d)", child.name, child.proc.pid)
 
     def run(self) -> None:
-        signal.signal(signal.SIGTERM, lambda *_: self._stop.set())
-        signal.signal(signal.SIGINT, lambda *_: self._stop.set())
-        while not self._stop.wait(0.2):
+        """Supervise until SIGTERM or SIGINT (call from the main thread), then stop everything."""
+        signalled = StopSignal()
+        while not signalled.wait(0.2) and not self._stop.is_set():
             self.supervise_once()
         self.stop()
 

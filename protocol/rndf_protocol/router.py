@@ -4,10 +4,9 @@ for the `eclipse/zenoh` router container. `python -m rndf_protocol.router --list
 from __future__ import annotations
 
 import argparse
-import signal
-import threading
 
 from rndf_protocol.logs import setup_logging
+from rndf_protocol.stopping import StopSignal
 from rndf_protocol.transport import SessionConfig, open_session
 
 
@@ -19,9 +18,7 @@ def main(argv: list[str] | None = None) -> None:
     log = setup_logging("router")
     listen = tuple(args.listen or ["tcp/127.0.0.1:7447"])
     session = open_session(SessionConfig(mode="router", connect=(), listen=listen, config_file=args.config))
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop = StopSignal()
     log.info("router listening", extra={"listen": list(listen)})
     stop.wait()
     session.close()

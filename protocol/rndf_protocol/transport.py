@@ -25,6 +25,7 @@ from rndf_protocol import keys, viz
 from rndf_protocol.codec import decode, encode
 from rndf_protocol.errors import DeadlineExceeded, Internal, InvalidArgument, RndfError, Unavailable, error_from_code
 from rndf_protocol.messages import ErrorReply, HealthReply, HealthRequest
+from rndf_protocol.stopping import StopSignal
 
 R = TypeVar("R")
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
@@ -255,7 +256,6 @@ class ServiceRuntime:
         self.session = open_session(session_config)
         self.server = Server(self.session, workers)
         self._details = details or dict
-        self._stopped = threading.Event()
         self._raw: list[Any] = []
         self.server.serve(keys.health(service), HealthRequest, self._health, complete=False)
         recording = viz.recording_from_env(service)
@@ -284,16 +284,11 @@ class ServiceRuntime:
         """A raw queryable (answered on Zenoh's thread: keep `callback` trivial), undeclared on close."""
         self._raw.append(self.session.declare_queryable(key, callback))
 
-    def stop(self, *_: Any) -> None:
-        self._stopped.set()
-
     def run_forever(self) -> None:
-        import signal
-
-        signal.signal(signal.SIGTERM, self.stop)
-        signal.signal(signal.SIGINT, self.stop)
+        """Serve until SIGTERM or SIGINT (call from the main thread)."""
+        stop = StopSignal()
         log.info("serving", extra={"instance": self.instance, "version": self.version})
-        self._stopped.wait()
+        stop.wait()
         self.close()
 
     def close(self) -> None:

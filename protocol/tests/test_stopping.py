@@ -1,0 +1,49 @@
+"""A stop signal ends a process's main loop, also when it arrives while the loop is waiting
+(a handler that set a threading.Event there could deadlock: `rndf up` once hung on SIGTERM)."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+LOOP = """
+import sys
+from rndf_protocol.stopping import StopSignal
+stop = StopSignal()
+print("ready", flush=True)
+while not stop.wait(0.001):
+    pass
+sys.exit(3)
+"""
+
+
+def test_sigterm_ends_a_loop_of_short_waits_every_time():
+    for _ in range(10):  # an Event-based handler hung in about 1 of 10 such runs
+        child = subprocess.Popen([sys.executable, "-c", LOOP], stdout=subprocess.PIPE, text=True)
+        assert child.stdout.readline().strip() == "ready"
+        time.sleep(0.05)
+        for _ in range(3):  # repeated signals, as `timeout` and a supervisor both send
+            child.send_signal(signal.SIGTERM)
+        try:
+            assert child.wait(10) == 3
+        finally:
+            child.kill()
+
+
+def test_a_stop_requested_from_another_thread_ends_the_wait():
+    import threading
+
+    from rndf_protocol.stopping import StopSignal
+
+    previous = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    try:
+        stop = StopSignal()
+        assert stop.wait(0.01) is False
+        threading.Timer(0.1, stop.request).start()
+        started = time.monotonic()
+        assert stop.wait(5.0) is True and time.monotonic() - started < 2.0
+    finally:
+        signal.signal(signal.SIGTERM, previous[0])
+        signal.signal(signal.SIGINT, previous[1])
