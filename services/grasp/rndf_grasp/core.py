@@ -19,7 +19,7 @@ import open3d as o3d
 
 from rndf_grasp.config import GraspConfig
 from rndf_protocol.errors import InvalidArgument, NotFound
-from rndf_protocol.messages import Grasp, GraspReply, GraspRequest, Pose
+from rndf_protocol.messages import Grasp, GraspReply, GraspRequest, Pose, transform_points
 
 FINGER_HALF = np.array([0.011, 0.0045, 0.02])  # a finger pad's half extents in the TCP frame (x, y, z)
 PALM_HALF = np.array([0.03, 0.11, 0.015])
@@ -31,9 +31,28 @@ def _normals(points: np.ndarray) -> np.ndarray:
     return np.asarray(pcd.normals)
 
 
-def _in_box(points: np.ndarray, T: np.ndarray, centre: np.ndarray, half: np.ndarray) -> bool:
-    local = (points - T[:3, 3]) @ T[:3, :3] - centre
-    return bool(np.any(np.all(np.abs(local) < half, axis=1)))
+def _hand_hits(points: np.ndarray, frames: np.ndarray, centres: np.ndarray, halves: np.ndarray) -> np.ndarray:
+    """(F,) whether any of `points` (N, 3) lies in any of the hand's boxes (centres, half extents
+    (K, 3) in the hand frame) at each of `frames` (F, 4, 4). The frames are one contact pair's
+    approaches, turned about its closing line: they share their origin and y axis, so a point
+    in a box lies within the boxes' reach along y and around it in every frame, and only those
+    points are transformed (a request tests thousands of hands against 4-17 k points)."""
+    if not len(points) or not len(frames):
+        return np.zeros(len(frames), bool)
+    d = points - frames[0, :3, 3]
+    along = d @ frames[0, :3, 1]
+    reach_y = float(np.max(np.abs(centres[:, 1]) + halves[:, 1]))
+    reach_r2 = float(np.max((np.abs(centres[:, 0]) + halves[:, 0]) ** 2 + (np.abs(centres[:, 2]) + halves[:, 2]) ** 2))
+    near = (np.abs(along) <= reach_y * (1 + 1e-9)) & (np.einsum("ij,ij->i", d, d) - along**2 <= reach_r2 * (1 + 1e-9))
+    d, along = d[near], along[near]
+    hit = np.zeros(len(frames), bool)
+    for centre, half in zip(centres, halves, strict=True):
+        # a point's y in every frame is its coordinate along the shared closing line
+        inside = d[np.abs(along - centre[1]) < half[1]]
+        if len(inside):
+            x, z = inside @ frames[:, :3, 0].T, inside @ frames[:, :3, 2].T  # (M, F)
+            hit |= ((np.abs(x - centre[0]) < half[0]) & (np.abs(z - centre[2]) < half[2])).any(axis=0)
+    return hit
 
 
 class GraspCore:
@@ -55,16 +74,16 @@ class GraspCore:
         T[:3, 3] = (p1 + p2) / 2
         return T
 
-    def _collides(self, T: np.ndarray, width: float, obj: np.ndarray, obstacles: np.ndarray) -> bool:
+    def _hand_boxes(self, width: float) -> tuple[np.ndarray, np.ndarray]:
+        """The fingers (open to `width`) and the palm as boxes: centres and half extents (3, 3)."""
         half = width / 2 + FINGER_HALF[1]
-        fingers = [np.array([0.0, s * half, -FINGER_HALF[2] + self.cfg.finger_depth * 0.5]) for s in (-1, 1)]
-        palm = np.array([0.0, 0.0, -self.cfg.finger_depth - PALM_HALF[2]])
-        everything = np.concatenate([obj, obstacles]) if len(obstacles) else obj
-        if any(_in_box(everything, T, c, FINGER_HALF) for c in fingers):
-            return True
-        if _in_box(everything, T, palm, PALM_HALF):
-            return True
-        tip_low = (T[:3, :3] @ np.array([0, 0, self.cfg.finger_depth * 0.5]) + T[:3, 3])[2]
+        fingers = [[0.0, s * half, -FINGER_HALF[2] + self.cfg.finger_depth * 0.5] for s in (-1, 1)]
+        palm = [0.0, 0.0, -self.cfg.finger_depth - PALM_HALF[2]]
+        return np.array([*fingers, palm]), np.array([FINGER_HALF, FINGER_HALF, PALM_HALF])
+
+    def _below_table(self, frames: np.ndarray) -> np.ndarray:
+        """(F,) whether the fingertips at each hand frame (F, 4, 4) would reach into the table."""
+        tip_low = frames[:, 2, 2] * self.cfg.finger_depth * 0.5 + frames[:, 2, 3]
         return tip_low < self.cfg.table_height + 0.005
 
     def _antipodal_pairs(self, pts: np.ndarray, normals: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -108,24 +127,30 @@ class GraspCore:
         centre = pts.mean(0)
         base = np.asarray(self.cfg.base)
         places = [p.matrix for p in req.places]
-        empty = np.zeros((0, 3))  # at a place B has moved with the hand: only A can be in the way
+        # at a place B has moved with the hand, and only A can be in the way: A seen from B's
+        # start frame through each place, so that the hand is tested at the grasp itself
+        place_obstacles = [transform_points(np.linalg.inv(P), obstacles) for P in places]
         grasps: list[tuple[float, Grasp]] = []
         blocked_at_place: list[tuple[float, Grasp]] = []
         for k in range(len(i)):
             if len(grasps) >= 20 * req.count:
                 break
-            others = np.delete(pts, [i[k], j[k]], axis=0)
+            frames = np.stack([self._frame(pts[i[k]], pts[j[k]], tilt) for tilt in self.cfg.approach_tilts_deg])
+            if np.linalg.norm(frames[0, :3, 3] - base) > self.cfg.reach_m:  # one origin for every approach
+                continue
             w = float(width[k]) + 0.01
-            for tilt in self.cfg.approach_tilts_deg:
-                T = self._frame(pts[i[k]], pts[j[k]], tilt)
-                if np.linalg.norm(T[:3, 3] - base) > self.cfg.reach_m or self._collides(T, w, others, obstacles):
-                    continue
+            boxes = self._hand_boxes(w)
+            others = np.delete(pts, [i[k], j[k]], axis=0)
+            frames = frames[~(self._below_table(frames) | _hand_hits(others, frames, *boxes) | _hand_hits(obstacles, frames, *boxes))]
+            clear_at_a_place = np.zeros(len(frames), bool)
+            for P, seen in zip(places, place_obstacles, strict=True):
+                if clear_at_a_place.all():
+                    break
+                clear_at_a_place |= ~(self._below_table(P @ frames) | _hand_hits(seen, frames, *boxes))
+            for T, clear in zip(frames, clear_at_a_place, strict=True):
                 score = 0.5 * (a1[k] + a2[k]) - 5.0 * np.linalg.norm(T[:3, 3] - centre) + 0.3 * -T[2, 2]
                 grasp = (float(score), Grasp(Pose(T), min(w, self.cfg.max_width + 0.005), float(score)))
-                if places and all(self._collides(P @ T, w, empty, obstacles) for P in places):
-                    blocked_at_place.append(grasp)
-                else:
-                    grasps.append(grasp)
+                (grasps if clear or not places else blocked_at_place).append(grasp)
         # the hand boxes are coarser than the planner's arm model: with no grasp clear at any
         # place, let the planner judge the others rather than propose nothing
         grasps = grasps or blocked_at_place

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rndf_grasp.config import GraspConfig
-from rndf_grasp.core import FINGER_HALF, PALM_HALF, GraspCore, _in_box
+from rndf_grasp.core import FINGER_HALF, PALM_HALF, GraspCore, _hand_hits
 from rndf_protocol import InvalidArgument, NotFound
 from rndf_protocol.messages import GraspRequest, Pose
 from rndf_sim.objects import make_object
@@ -63,8 +63,33 @@ def test_obstacles_exclude_grasps_that_would_hit_them(clouds):
         assert not _palm_meets(g.pose.matrix, slab), "a proposed hand's palm meets the slab"
 
 
+def _in_box(points: np.ndarray, T: np.ndarray, centre: np.ndarray, half: np.ndarray) -> bool:
+    """Every point moved into the box's frame: the plain test the service's prefiltered one must match."""
+    local = (points - T[:3, 3]) @ T[:3, :3] - centre
+    return bool(np.any(np.all(np.abs(local) < half, axis=1)))
+
+
 def _palm_meets(T: np.ndarray, points: np.ndarray) -> bool:
     return _in_box(points, T, np.array([0.0, 0.0, -GraspConfig().finger_depth - PALM_HALF[2]]), PALM_HALF)
+
+
+def test_the_prefiltered_hand_test_is_the_plain_box_test():
+    """One contact pair's approaches (turned about its closing line) against points scattered
+    around the hand, many of them inside one box or another."""
+    core = GraspCore()
+    rng = np.random.default_rng(3)
+    agreed = hits = 0
+    for trial in range(40):
+        p1 = rng.uniform(-0.05, 0.05, 3) + [0.5, 0.0, 0.7]
+        p2 = p1 + rng.normal(size=3) / 30
+        frames = np.stack([core._frame(p1, p2, tilt) for tilt in core.cfg.approach_tilts_deg])
+        centres, halves = core._hand_boxes(float(np.linalg.norm(p2 - p1)) + 0.01)
+        points = (p1 + p2) / 2 + rng.normal(0, 0.06, (12, 3))
+        fast = _hand_hits(points, frames, centres, halves)
+        plain = [any(_in_box(points, T, c, h) for c, h in zip(centres, halves, strict=True)) for T in frames]
+        agreed += int(np.array_equal(fast, plain))
+        hits += int(np.sum(plain))
+    assert agreed == 40 and 0 < hits < 200, (agreed, hits)
 
 
 def test_places_exclude_grasps_whose_hand_would_hit_a_there(clouds):
