@@ -79,7 +79,7 @@ def test_the_prefiltered_hand_test_is_the_plain_box_test():
     core = GraspCore()
     rng = np.random.default_rng(3)
     agreed = hits = 0
-    for trial in range(40):
+    for _ in range(40):
         p1 = rng.uniform(-0.05, 0.05, 3) + [0.5, 0.0, 0.7]
         p2 = p1 + rng.normal(size=3) / 30
         frames = np.stack([core._frame(p1, p2, tilt) for tilt in core.cfg.approach_tilts_deg])
