@@ -46,6 +46,13 @@ def test_oversized_request_is_refused_with_a_clear_error(client):
         client.solve("bowl_on_mug", huge)
 
 
+def _running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
 def test_descriptor_killed_during_a_solve(client):
     _, _, demos = load_demos(DEMOS / "bowl_on_mug")
     pcs = {"A": demos[3].cloud_A, "B": demos[3].cloud_B}
@@ -60,9 +67,16 @@ def test_descriptor_killed_during_a_solve(client):
         except RndfError as exc:
             outcome.append((exc, time.monotonic() - start))
 
-    def cpu_ticks() -> int:  # the descriptor's user + system time, in clock ticks
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return int(fields[11]) + int(fields[12])
+    def cpu_ticks() -> int:  # user + system time of the descriptor and its worker processes, in clock ticks
+        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+        total = 0
+        for process in [pid, *map(int, children)]:
+            try:
+                fields = Path(f"/proc/{process}/stat").read_text().rsplit(")", 1)[1].split()
+            except FileNotFoundError:
+                continue
+            total += int(fields[11]) + int(fields[12])
+        return total
 
     idle = cpu_ticks()
     worker = threading.Thread(target=solve)
@@ -71,8 +85,14 @@ def test_descriptor_killed_during_a_solve(client):
     busy_by = time.monotonic() + 30
     while cpu_ticks() < idle + 5 and time.monotonic() < busy_by:
         time.sleep(0.01)
+    workers = [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
     os.kill(pid, signal.SIGKILL)
     worker.join(90)
+    # its worker processes go with it (they watch for being orphaned), not idle on forever
+    gone_by = time.monotonic() + 15
+    while any(_running(w) for w in workers) and time.monotonic() < gone_by:
+        time.sleep(0.2)
+    assert workers and not any(_running(w) for w in workers), workers
     error, seconds = outcome[0]
     assert isinstance(error, (Unavailable, DeadlineExceeded)), error
     assert seconds <= 62

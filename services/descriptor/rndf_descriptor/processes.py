@@ -13,6 +13,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import threading
+import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import TYPE_CHECKING
@@ -28,14 +29,23 @@ if TYPE_CHECKING:
 _core: DescriptorCore | None = None  # the worker's own, made by `_start`
 
 
-def _start(settings: dict, threads: int) -> None:
+def _start(settings: dict, threads: int, parent: int) -> None:
     import torch
 
     from rndf_descriptor.core import DescriptorCore
 
     global _core
+    threading.Thread(target=_exit_with, args=(parent,), daemon=True, name="exit-with-parent").start()
     torch.set_num_threads(threads)
     _core = DescriptorCore(**settings)
+
+
+def _exit_with(parent: int) -> None:
+    """A worker outlives a service killed outright (SIGKILL, the OOM killer): its pipes stay open,
+    since every worker holds both ends of the pool's queue. So it watches for being orphaned."""
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os._exit(0)
 
 
 def _warm_up() -> int:
@@ -69,7 +79,7 @@ class WorkerPool:
         if processes < 1:
             raise ValueError(f"processes: must be at least 1, got {processes}")
         self.processes = processes
-        self._initargs = (settings, threads)
+        self._initargs = (settings, threads, os.getpid())
         self._lock = threading.Lock()
         self._executor: ProcessPoolExecutor | None = None
         self._renew()
