@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from tqdm import tqdm
 
 from rndf_protocol import Internal, NotFound, RndfError, Unavailable, keys
 from rndf_protocol.messages import (
@@ -476,11 +477,16 @@ def demo(
             launcher.start()
             session = open_session(SessionConfig(connect=(launcher.endpoint,)))
         eps = []
+        # on stderr, and only for several episodes: stdout carries the --json outcome alone
+        progress = tqdm(total=episodes, desc=f"demo {task}", unit="episode", file=sys.stderr, disable=episodes == 1)
         for k in range(episodes):
             rec = EpisodeRecording(Path(record_dir) / f"{task}_seed{seed + k}.rrd", task, seed + k) if record_dir else None
             eps.append(run_episode(session, task, seed + k, recording=rec))
             if rec is not None:
                 rec.close()
+            progress.update()
+            progress.set_postfix(success=f"{sum(e.success for e in eps)}/{len(eps)}")
+        progress.close()
     finally:
         if session is not None:
             session.close()
