@@ -2,8 +2,9 @@
 
 Why processes and not threads: a solve's two search stages, run in two threads of one process,
 serialise on the GIL. Each search is hundreds of small torch ops, torch releases the GIL in
-every one, and the handover costs more than the op (measured on 2 cores: a stage alone
-0.26-0.28 s; two stages in two threads 0.32-0.44 s each; in two processes 0.23-0.26 s each).
+every one, and the handover costs more than the op (measured on 2 cores, one torch thread
+each, saved bowl scenes: a stage alone 0.27 s; two at once 0.38 s each in two threads of one
+process, 0.325 s each in two processes; docs/DESIGN.md "Localisation").
 Each worker holds its own `DescriptorCore` (the same weights and settings, computing in-thread),
 and returns the latent it searched on so that the service's refinement need not encode again.
 """
