@@ -39,6 +39,8 @@ def _start(settings: dict, threads: int, parent: int) -> None:
     threading.Thread(target=_exit_with, args=(parent,), daemon=True, name="exit-with-parent").start()
     torch.set_num_threads(threads)
     _core = DescriptorCore(**settings)
+    if _core.categories:  # warmed before it takes its first task (without weights every request is refused anyway)
+        _warm_up()
 
 
 def _exit_with(parent: int) -> None:
@@ -49,7 +51,7 @@ def _exit_with(parent: int) -> None:
     os._exit(0)
 
 
-def _warm_up() -> int:
+def _warm_up() -> None:
     """One small search on a synthetic cloud: a process's first torch calls cost seconds, and a
     running service should not pay them in its first request."""
     category = _core.categories[0]
@@ -59,7 +61,6 @@ def _warm_up() -> int:
     queries = rng.normal(0.0, 0.03, (64, 3))
     target = _core.latent(category, cloud, queries)[2][0].cpu().numpy()
     _core.search(LocalizeRequest(category, cloud, queries, target))
-    return os.getpid()
 
 
 def _search(req: LocalizeRequest) -> tuple[LocalizeReply, np.ndarray, np.ndarray, np.ndarray]:
@@ -89,11 +90,13 @@ class WorkerPool:
         self._executor = ProcessPoolExecutor(
             self.processes, mp_context=multiprocessing.get_context("spawn"), initializer=_start, initargs=self._initargs
         )
-        # submitted at once, so that every worker starts now (they start on demand) and warms up
-        self._warm = [(self._executor, self._executor.submit(_warm_up)) for _ in range(self.processes)]
+        # submitted at once, so that every worker starts now (they start on demand and warm up
+        # in `_start`, before their first task)
+        self._warm = [(self._executor, self._executor.submit(os.getpid)) for _ in range(self.processes)]
 
     def wait_ready(self, timeout: float = 120.0) -> None:
-        """Block until every worker has started and warmed up."""
+        """Block until the start-up tasks are answered: at least one worker is warm, and a worker
+        still starting takes no task before it is."""
         for job in self._warm:
             self._result(job, timeout)
 
