@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import logging
 
 import numpy as np
 import toppra as ta
@@ -21,6 +22,9 @@ from scipy.spatial import cKDTree
 from rndf_planner.kinematics import Panda
 from rndf_protocol.errors import InvalidArgument
 from rndf_protocol.messages import transform_points
+
+# toppra logs five INFO lines per parametrisation, hundreds an episode: nearly all of the planner's log
+logging.getLogger("toppra").setLevel(logging.WARNING)
 
 # Franka's published acceleration limits (rad/s^2); both limits are scaled for a gentle motion
 ACCELERATION_LIMIT = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
