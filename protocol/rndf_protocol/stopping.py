@@ -16,7 +16,7 @@ POLL_S = 0.2
 
 class StopSignal:
     """Installs the handlers (call from the main thread); `requested` turns true on the first
-    SIGTERM or SIGINT, or on `request()` from any thread."""
+    SIGTERM or SIGINT."""
 
     def __init__(self) -> None:
         self.requested = False
@@ -24,9 +24,6 @@ class StopSignal:
         signal.signal(signal.SIGINT, self._handle)
 
     def _handle(self, *_: object) -> None:
-        self.requested = True
-
-    def request(self) -> None:
         self.requested = True
 
     def wait(self, timeout: float | None = None) -> bool:

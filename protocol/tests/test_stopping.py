@@ -32,7 +32,8 @@ def test_sigterm_ends_a_loop_of_short_waits_every_time():
             child.kill()
 
 
-def test_a_stop_requested_from_another_thread_ends_the_wait():
+def test_a_signal_during_a_long_wait_ends_it_and_a_short_wait_times_out():
+    import os
     import threading
 
     from rndf_protocol.stopping import StopSignal
@@ -41,7 +42,7 @@ def test_a_stop_requested_from_another_thread_ends_the_wait():
     try:
         stop = StopSignal()
         assert stop.wait(0.01) is False
-        threading.Timer(0.1, stop.request).start()
+        threading.Timer(0.1, os.kill, (os.getpid(), signal.SIGTERM)).start()
         started = time.monotonic()
         assert stop.wait(5.0) is True and time.monotonic() - started < 2.0
     finally:

@@ -114,7 +114,7 @@ class DescriptorCore:
         self._workers = WorkerPool(processes, settings, torch.get_num_threads()) if processes else None
 
     def wait_ready(self, timeout: float = 120.0) -> None:
-        """Block until the worker processes (if any) have started and warmed up."""
+        """Block until the worker processes (if any) have started (each warms up before its first task)."""
         if self._workers is not None:
             self._workers.wait_ready(timeout)
 
