@@ -87,12 +87,15 @@ class SegmentReply:
 @dataclass
 class LocateRequest:
     """Where an object seen before is now (one held in the hand, say): its earlier cloud and the
-    motion it is expected to have made since."""
+    motion it is expected to have made since; optionally the cloud of what has not moved (the
+    other object, still where it was seen), whose points are left out of the new view, so an
+    object brought up to it is not taken for part of it."""
 
     frames: list[CameraFrame]
     reference: np.ndarray = field(metadata=array(None, 3))  # the object's earlier cloud, world frame
     expected: Pose = field(default_factory=Pose.identity)  # its expected motion since (world frame)
     request_id: str = ""
+    static: np.ndarray | None = field(default=None, metadata=array(None, 3))  # world frame
 
 
 @dataclass

@@ -21,6 +21,7 @@ class PerceptionConfig(ServiceConfig):
     min_object_points: int = 60  # smaller clusters are noise, not objects
     merge_distance: float = 0.03  # a small cluster this close to an object is part of it (a handle)
     locate_distance: float = 0.05  # `locate`: how far from where it was expected an object may be
+    static_distance: float = 0.006  # `locate`: points this near the static cloud are its (two voxels)
     a_side: str = "+y"  # object A is the one on this side of the table (the demo puts A left)
 
     def __post_init__(self) -> None:
@@ -31,6 +32,6 @@ class PerceptionConfig(ServiceConfig):
             raise ValueError("PerceptionConfig.workspace_min: must be below workspace_max on every axis")
         if self.a_side not in ("+x", "-x", "+y", "-y"):
             raise ValueError(f"PerceptionConfig.a_side: must be one of +x -x +y -y, got {self.a_side!r}")
-        for name in ("plane_distance", "voxel", "cluster_eps", "merge_distance", "locate_distance"):
+        for name in ("plane_distance", "voxel", "cluster_eps", "merge_distance", "locate_distance", "static_distance"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"PerceptionConfig.{name}: must be positive, got {getattr(self, name)}")

@@ -109,8 +109,16 @@ class PerceptionCore:
             raise InvalidArgument(f"reference: expected at least {self.cfg.min_object_points} points (N, 3), got {reference.shape}")
         if not np.all(np.isfinite(reference)):
             raise InvalidArgument("reference: contains NaN or infinite coordinates")
+        points = self._scene_points(self.fuse(req))
+        if req.static is not None:
+            static = np.asarray(req.static, np.float64)
+            if static.ndim != 2 or static.shape[1:] != (3,) or not np.all(np.isfinite(static)):
+                raise InvalidArgument(f"static: expected finite points (N, 3), got {static.shape}")
+            if len(static):
+                # a mug brought up to a rack's peg merges with the rack into one cluster, mostly rack
+                points = points[cKDTree(static).query(points)[0] > self.cfg.static_distance]
         expected = transform_points(req.expected.matrix, reference)
-        clusters = self.objects(self._scene_points(self.fuse(req)))
+        clusters = self.objects(points)
         tree = cKDTree(expected)
         # a hand's fingers can cut a held object in two, so every cluster mostly near it is it
         near = [c for c in clusters if np.mean(tree.query(c)[0] < self.cfg.locate_distance) > 0.5]

@@ -109,3 +109,23 @@ def test_locate_fails_clearly(world):
     for bad, why in ((reference[:3], "at least"), (np.full_like(reference, np.nan), "NaN"), (reference[:, :2], "at least")):
         with pytest.raises(InvalidArgument, match=why):
             PerceptionCore().locate(LocateRequest(_frames(world, 1, 0.0), bad, Pose.identity()))
+
+
+def test_locate_leaves_out_what_has_not_moved(world):
+    """A mug brought up within a centimetre of the rack (as to a peg) merges with it into one
+    cluster, mostly rack: told the rack's earlier cloud, locate finds the mug."""
+    _scene(world, "rack", "mug", 1043)
+    clouds = PerceptionCore().segment(SegmentRequest(_frames(world, 4, 0.0), {"A": "rack", "B": "mug"})).clouds
+    gap, nearest = cKDTree(clouds["A"]).query(clouds["B"])
+    toward = clouds["A"][nearest[np.argmin(gap)]] - clouds["B"][np.argmin(gap)]
+    move = np.eye(4)
+    move[:3, 3] = toward * (1 - 0.008 / np.linalg.norm(toward))  # 8 mm apart
+    world.set_pose("B", move @ world.pose("B"))
+    frames = _frames(world, 4, 0.0)
+    with pytest.raises(NotFound, match="where it was expected"):
+        PerceptionCore().locate(LocateRequest(frames, clouds["B"], Pose(move)))
+    reply = PerceptionCore().locate(LocateRequest(frames, clouds["B"], Pose(move), static=clouds["A"]))
+    assert _surface_gap(reply.motion.matrix, move, clouds["B"]) < 0.003
+    assert cKDTree(clouds["A"]).query(reply.cloud)[0].min() > 0.006, "none of the rack's points"
+    with pytest.raises(InvalidArgument, match="static"):
+        PerceptionCore().locate(LocateRequest(frames, clouds["B"], Pose(move), static=np.full((5, 3), np.nan)))

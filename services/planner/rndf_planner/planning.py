@@ -30,6 +30,13 @@ logging.getLogger("toppra").setLevel(logging.WARNING)
 ACCELERATION_LIMIT = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
 
 
+# the largest joint move between two checks along a motion: 0.05 rad moves a point 0.8 m from
+# the base by 4 cm, so a carried mug passed through a 1 cm peg unseen (and pushed the rack 11 cm)
+FREE_CHECK_STEP_RAD = 0.05
+CARRY_CHECK_STEP_RAD = 0.015
+FREE_OMPL_RESOLUTION = 0.01  # OMPL's check spacing, a fraction of the space's extent (~15 rad)
+
+
 class Scene:
     def __init__(
         self,
@@ -41,6 +48,8 @@ class Scene:
         level: np.ndarray | None = None,
         max_tilt_deg: float = 180.0,
     ) -> None:
+        """`carried`: the held object's points; its moves are checked in finer steps
+        (`check_step_rad`), as it passes obstacles as thin as a rack's peg."""
         self.robot = robot
         self.obstacles = obstacles
         self.tree = cKDTree(obstacles) if len(obstacles) else None
@@ -49,6 +58,7 @@ class Scene:
         self.margin = margin
         self.level = level  # (3,) unit axis in the tool frame that must point up, or None
         self.min_level_cos = float(np.cos(np.radians(max_tilt_deg)))
+        self.check_step_rad = FREE_CHECK_STEP_RAD if carried is None else CARRY_CHECK_STEP_RAD
 
     def valid(self, q: np.ndarray) -> bool:
         centres, radii = self.robot.spheres(q)
@@ -68,8 +78,8 @@ class Scene:
                 return False
         return True
 
-    def segment_valid(self, a: np.ndarray, b: np.ndarray, step: float = 0.05) -> bool:
-        n = max(2, int(np.ceil(np.abs(b - a).max() / step)) + 1)
+    def segment_valid(self, a: np.ndarray, b: np.ndarray) -> bool:
+        n = max(2, int(np.ceil(np.abs(b - a).max() / self.check_step_rad)) + 1)
         return all(self.valid(a + (b - a) * s) for s in np.linspace(0, 1, n))
 
 
@@ -108,7 +118,8 @@ def plan_path(scene: Scene, start: np.ndarray, goal: np.ndarray, timeout_s: floa
     setup = og.SimpleSetup(space)
     sp = setup.getStateSpace()  # states must come from the setup's own space (OMPL 2 bindings)
     setup.setStateValidityChecker(lambda s: bool(scene.valid(np.array([s[i] for i in range(7)]))))
-    setup.getSpaceInformation().setStateValidityCheckingResolution(0.01)
+    resolution = FREE_OMPL_RESOLUTION * scene.check_step_rad / FREE_CHECK_STEP_RAD
+    setup.getSpaceInformation().setStateValidityCheckingResolution(resolution)
     a, b = sp.allocState(), sp.allocState()
     for i in range(7):
         a[i], b[i] = float(start[i]), float(goal[i])

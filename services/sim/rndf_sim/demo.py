@@ -50,6 +50,7 @@ from rndf_protocol.messages import (
 )
 from rndf_protocol.transport import SessionConfig, call, live_services, open_session
 from rndf_sim.objects import SPLITS
+from rndf_sim.pegs import peg_line, threading_shift
 from rndf_sim.recording import EpisodeRecording
 from rndf_sim.task_table import relation
 from rndf_sim.world import ROBOT_BASE, TABLE_HEIGHT, WORKSPACE_CENTRE
@@ -121,32 +122,6 @@ def _offset(T: np.ndarray, world: np.ndarray) -> Pose:
     return Pose(out)
 
 
-def _peg_line(A: np.ndarray, B_placed: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """The thin part of A that B is placed on (a peg through a mug's handle), as a point on its
-    axis beside B and the axis's direction, pointing away from A's middle: the main axis of A's
-    points within 3 cm of A's ten points nearest B; None when B is not that near or those
-    points are not elongated (no peg)."""
-    from scipy.spatial import cKDTree
-
-    gap, _ = cKDTree(B_placed).query(A)
-    nearest = np.argsort(gap)[:10]
-    if gap[nearest[0]] > 0.03:
-        return None
-    centre = A[nearest].mean(0)
-    local = A[np.linalg.norm(A - centre, axis=1) < 0.03]
-    if len(local) < 8:
-        return None
-    middle = local.mean(0)
-    values, vectors = np.linalg.eigh(np.cov((local - middle).T))
-    if values[2] < 4.0 * values[1]:
-        return None
-    axis = vectors[:, 2]
-    outward = centre - A.mean(0)
-    outward[2] = 0.0
-    axis = axis if axis @ outward >= 0 else -axis
-    return middle + ((centre - middle) @ axis) * axis, axis
-
-
 def clear_approach(A: np.ndarray, B_placed: np.ndarray, hangs: bool = False, clearance: float = 0.006) -> np.ndarray:
     """Unit direction to back B away from its place pose along which it stays clear of A: straight
     up for an object set down on A, outward along the peg for a mug hung on a rack (its handle
@@ -164,7 +139,7 @@ def clear_approach(A: np.ndarray, B_placed: np.ndarray, hangs: bool = False, cle
     outward[2] = 0.0
     outward /= max(np.linalg.norm(outward), 1e-9)
     up = np.array([0.0, 0.0, 1.0])
-    peg = _peg_line(A, B_placed)
+    peg = peg_line(A, B_placed)
     along = [] if peg is None else [peg[1]]
     first = [*along, up] if hangs else [up, *along]
     allowed = np.minimum(clearance, tree.query(B_placed)[0] - CLOUD_SPACING_M)
@@ -194,7 +169,7 @@ def _mirrored_on_peg(T_B: np.ndarray, clouds: dict[str, np.ndarray]) -> np.ndarr
     half the racks' turns the hand holding the rim must reach in from the far side; the other
     way round it comes from the arm's side (ideal hangs judged: 20/20 either way). None when B
     is on no peg."""
-    peg = _peg_line(clouds["A"], transform_points(T_B, clouds["B"]))
+    peg = peg_line(clouds["A"], transform_points(T_B, clouds["B"]))
     if peg is None:
         return None
     point, axis = peg
@@ -207,13 +182,21 @@ def _mirrored_on_peg(T_B: np.ndarray, clouds: dict[str, np.ndarray]) -> np.ndarr
     return turn @ T_B
 
 
-def place_options(task: str, solution: Solution, clouds: dict[str, np.ndarray]) -> list[np.ndarray]:
+@dataclass
+class Place:
+    T_B: np.ndarray  # where B goes
+    approach: np.ndarray  # unit direction the straight last stretch comes in from
+
+
+def place_options(task: str, solution: Solution, clouds: dict[str, np.ndarray]) -> list[Place]:
     """The solution's T_B, then the same relation turned about the vertical through its task
     frame's origin (x_AB on this A) by the task's symmetric turns, or, for a hang, mirrored on
     its peg (`Relation.hangs_on_peg`). B stands upright on the table here, so for a task whose
     B must end upright the solution is levelled first, about that origin (or B's placed
     centre): its tilt is the solver's error (in 20 scenes of bottles it reached 27-61 deg in 3,
-    which then failed; levelled, all 20 held when set in place)."""
+    which then failed; levelled, all 20 held when set in place). Each comes with the direction
+    its straight last stretch comes in from (`clear_approach`); a hang is threaded onto its peg
+    first and comes in along it (`_threaded`)."""
     T_B = solution.T_B.matrix
     rel = relation(task)
     centre = solution.frame.matrix[:3, 3] if solution.frame is not None else None
@@ -228,7 +211,23 @@ def place_options(task: str, solution: Solution, clouds: dict[str, np.ndarray]) 
             options.append(turn @ T_B)
     if rel.hangs_on_peg and (mirrored := _mirrored_on_peg(T_B, clouds)) is not None:
         options.append(mirrored)
-    return options
+    return [
+        _threaded(T, clouds) if rel.hangs_on_peg else Place(T, clear_approach(clouds["A"], transform_points(T, clouds["B"])))
+        for T in options
+    ]
+
+
+def _threaded(T_B: np.ndarray, clouds: dict[str, np.ndarray]) -> Place:
+    """T_B moved across the peg B is on so that the straight approach along that peg threads B
+    on (`pegs.threading_shift`); where B is on no peg, T_B and `clear_approach`."""
+    B_placed = transform_points(T_B, clouds["B"])
+    peg = peg_line(clouds["A"], B_placed)
+    if peg is None:
+        return Place(T_B, clear_approach(clouds["A"], B_placed, hangs=True))
+    shift, _ = threading_shift(clouds["A"], B_placed, peg[1], APPROACH_M)
+    moved = T_B.copy()
+    moved[:3, 3] += shift
+    return Place(moved, peg[1])
 
 
 def _awkward(G_place: np.ndarray) -> bool:
@@ -297,15 +296,14 @@ class PickAndPlace:
 
 
 def plan_pick_and_place(
-    session, start: np.ndarray, grasps: list, places: list[np.ndarray], clouds: dict, timeout: float, hangs: bool = False
+    session, start: np.ndarray, grasps: list, places: list[Place], clouds: dict, timeout: float, hangs: bool = False
 ) -> PickAndPlace:
     """Pick: above the grasp, straight down the approach, close, lift. Carry: to the pre-place
-    (backed off along `clear_approach`). Place: `place_request`. The first (place, grasp) pair
-    of `by_place_approach` whose whole motion plans is used."""
-    approaches = [clear_approach(clouds["A"], transform_points(T_B, clouds["B"]), hangs) for T_B in places]
+    (backed off along the place's approach). Place: `place_request`. The first (place, grasp)
+    pair of `by_place_approach` whose whole motion plans is used."""
     errors = []
-    for k, g in by_place_approach(grasps, places):
-        T_B, approach = places[k], approaches[k]
+    for k, g in by_place_approach(grasps, [p.T_B for p in places]):
+        T_B, approach = places[k].T_B, places[k].approach
         G = g.pose.matrix
         place = T_B @ G
         carried = transform_points(np.linalg.inv(G), clouds["B"])  # in the hand's frame
@@ -351,7 +349,8 @@ def _execute(session, plan: PlanReply, timeout: float) -> ExecuteReply:
 def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, timeout: float, hangs: bool) -> None:
     """B held: carried to the pre-place, looked at there (`perception/locate`: held by friction,
     it may have turned or slid in the fingers on the lift and the carry), then set in place from
-    where it is seen, not where it was grasped. A view that is not trusted, or a corrected place
+    where it is seen, not where it was grasped; a hang is threaded onto its peg again with B's
+    points as seen (`pegs.threading_shift`). A view that is not trusted, or a corrected place
     the arm cannot reach in straight lines, leaves the place as planned."""
     G, T_B = plan.G, plan.T_B
     hand = _pre_place(T_B @ G, plan.approach).matrix  # where the carry left the hand
@@ -359,7 +358,7 @@ def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, time
     expected = hand @ np.linalg.inv(G)  # B's motion, had it moved with the hand
     frames = call(session, keys.verb("sim", "capture"), CaptureRequest(cameras=4), CaptureReply, timeout)
     try:
-        request = LocateRequest(frames.frames, clouds["B"], Pose(expected))
+        request = LocateRequest(frames.frames, clouds["B"], Pose(expected), static=clouds["A"])
         seen = ep.run("locate", lambda: call(session, keys.verb("perception", "locate"), request, LocateReply, timeout))
     except NotFound:
         seen = None  # B not near the hand: the judge will tell where it is
@@ -370,8 +369,18 @@ def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, time
         ep.in_hand = {"fitness": round(seen.fitness, 3), "rmse_mm": round(seen.rmse_m * 1e3, 2), "shift_mm": round(shift * 1e3, 1)}
         if ep.recording is not None:
             ep.recording.cloud("B_in_hand", seen.cloud)
-        if seen.fitness >= LOCATE_MIN_FITNESS and LOCATE_SHIFT_M[0] <= shift <= LOCATE_SHIFT_M[1]:
-            place = seen_place(T_B, seen.motion.matrix, hand)
+        trusted = seen.fitness >= LOCATE_MIN_FITNESS and shift <= LOCATE_SHIFT_M[1]
+        corrected = trusted and shift >= LOCATE_SHIFT_M[0]
+        place = seen_place(T_B, seen.motion.matrix, hand) if corrected else T_B @ G
+        if trusted and hangs:
+            # B's points as seen now, brought in with the hand, threaded onto the peg directly:
+            # the registration is 4.5-6 mm off for a mug tilted to hang, the peg leaves 2-4 mm
+            in_place = transform_points(place @ np.linalg.inv(hand), seen.cloud)
+            across, _ = threading_shift(clouds["A"], in_place, plan.approach, APPROACH_M)
+            place = place.copy()
+            place[:3, 3] += across
+            ep.in_hand["threaded_mm"] = round(float(np.linalg.norm(across)) * 1e3, 1)
+        if corrected or (trusted and hangs):
             held = transform_points(np.linalg.inv(hand) @ seen.motion.matrix, clouds["B"])  # in the hand's frame
             request = place_request(at_pre_place.final_positions, place, plan.approach, held, clouds["A"], hangs)
             try:
@@ -407,13 +416,13 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording:
             recording.pose("T_B", solved.T_B.matrix)
         # every returned solution's places, the best one's first: where the arm cannot reach
         # the best hang, a runner-up (another peg, or the same one otherwise turned) may do
-        places = [T for solution in solved.solutions for T in place_options(task, solution, seg.clouds)]
+        places = [p for solution in solved.solutions for p in place_options(task, solution, seg.clouds)]
         grasps = ep.run(
             "grasp",
             lambda: call(
                 session,
                 keys.verb("grasp", "propose"),
-                GraspRequest(seg.clouds["B"], seg.clouds["A"], GRASPS_TRIED, [Pose(T) for T in places]),
+                GraspRequest(seg.clouds["B"], seg.clouds["A"], GRASPS_TRIED, [Pose(p.T_B) for p in places]),
                 GraspReply,
                 timeout,
             ),

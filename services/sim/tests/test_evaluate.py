@@ -172,7 +172,7 @@ def test_place_options_turn_the_relation_about_the_vertical_through_its_frame():
     T_B[:3, 3] = [0.1, 0.0, 0.0]
     frame[:3, 3] = [0.5, 0.2, 0.8]
     clouds = {"A": np.full((20, 3), 5.0), "B": np.random.default_rng(0).normal(size=(50, 3))}  # A far from B: no peg
-    placed = place_options("bowl_on_mug", Solution(Pose(T_B), 0.0, Pose(frame)), clouds)
+    placed = [p.T_B for p in place_options("bowl_on_mug", Solution(Pose(T_B), 0.0, Pose(frame)), clouds)]
     assert len(placed) == 4 and np.allclose(placed[0], T_B)
     turn = placed[2] @ np.linalg.inv(T_B)  # the half turn, applied after the solution, in the world
     point = np.array([0.5, 0.2, 0.9])  # on the vertical through the frame: stays put under the turn
@@ -198,9 +198,9 @@ def test_a_hung_mug_is_also_offered_mirrored_on_its_peg():
     cloud_B = np.concatenate([handle, opening + np.random.default_rng(0).normal(0, 0.01, (60, 3))])
     frame = np.eye(4)
     frame[:3, 3] = on_peg
-    places = place_options("mug_on_rack", Solution(Pose(np.eye(4)), 0.0, Pose(frame)), {"A": A, "B": cloud_B})
+    places = [p.T_B for p in place_options("mug_on_rack", Solution(Pose(np.eye(4)), 0.0, Pose(frame)), {"A": A, "B": cloud_B})]
     assert len(places) == 2
-    np.testing.assert_allclose(places[0], np.eye(4))
+    np.testing.assert_allclose(places[0], np.eye(4), atol=1.5e-3)  # centred on the peg already: threading moves it by at most a step
     mirrored = transform_points(places[1], cloud_B)
 
     def from_peg_axis(points):
@@ -224,12 +224,12 @@ def test_a_tilted_solution_for_an_upright_task_is_levelled_about_its_frame():
     T_B[:3, :3] = (tilt * yaw).as_matrix()
     T_B[:3, 3] = frame[:3, 3] - T_B[:3, :3] @ np.array([0.52, 0.18, 0.66])  # (0.52, 0.18, 0.66) goes to the frame
     clouds = {"A": np.full((20, 3), 5.0), "B": np.random.default_rng(0).normal(size=(50, 3))}
-    level = place_options("bottle_in_container", Solution(Pose(T_B), 0.0, Pose(frame)), clouds)[0]
+    level = place_options("bottle_in_container", Solution(Pose(T_B), 0.0, Pose(frame)), clouds)[0].T_B
     np.testing.assert_allclose(level[:3, 2], [0.0, 0.0, 1.0], atol=1e-9)  # upright stays upright
     np.testing.assert_allclose(level[:3, :3] @ [0.52, 0.18, 0.66] + level[:3, 3], frame[:3, 3], atol=1e-9)
     # the least correction: the turn about the vertical is the solution's own
     assert abs(np.degrees(np.arctan2(level[1, 0], level[0, 0])) - 40.0) < 8.0
-    hanging = place_options("mug_on_rack", Solution(Pose(T_B), 0.0, Pose(frame)), clouds)[0]
+    hanging = place_options("mug_on_rack", Solution(Pose(T_B), 0.0, Pose(frame)), clouds)[0].T_B
     np.testing.assert_allclose(hanging, T_B)  # a hung mug is tilted on purpose
 
 
@@ -269,7 +269,9 @@ def test_the_open_hand_backs_out_of_a_hang_along_its_own_axis(monkeypatch):
     clouds = {"A": np.full((20, 3), 5.0), "B": np.random.default_rng(0).normal(0.5, 0.02, (50, 3))}
     for hangs in (True, False):
         requests.clear()
-        demo.plan_pick_and_place(None, np.zeros(7), [Grasp(Pose(G), 0.04, 1.0)], [np.eye(4)], clouds, 1.0, hangs)
+        demo.plan_pick_and_place(
+            None, np.zeros(7), [Grasp(Pose(G), 0.04, 1.0)], [demo.Place(np.eye(4), np.array([0.0, 0.0, 1.0]))], clouds, 1.0, hangs
+        )
         _, carry, place = requests
         pre_place, at_place, _, after = (pose.matrix for pose in place.waypoints)
         np.testing.assert_allclose(pre_place[:3, 3] - at_place[:3, 3], [0.0, 0.0, demo.APPROACH_M], atol=1e-12)  # in from above

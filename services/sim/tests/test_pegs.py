@@ -1,0 +1,123 @@
+"""The hang's geometry from clouds: the peg B is on, and the shift that threads B onto it."""
+
+import numpy as np
+
+from rndf_protocol.messages import Pose, Solution, transform_points
+from rndf_sim.pegs import THREAD_REACH_M, peg_line, threading_shift
+
+RISE_DEG = 30.0
+PEG_ROOT = np.array([0.0, 0.0, 0.25])
+PEG_RADIUS = 0.005
+
+
+def _rise() -> np.ndarray:
+    return np.array([np.cos(np.radians(RISE_DEG)), 0.0, np.sin(np.radians(RISE_DEG))])
+
+
+def _across(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    u = np.cross(axis, [0.0, 0.0, 1.0])
+    u /= np.linalg.norm(u)
+    return u, np.cross(axis, u)
+
+
+def _rack() -> np.ndarray:
+    """A rack's cloud at 3 mm spacing: a 2 cm thick post up to 40 cm and a 12 cm peg of 5 mm
+    radius rising from it at RISE_DEG."""
+    z, turn = np.meshgrid(np.arange(0.0, 0.4, 0.003), np.linspace(0, 2 * np.pi, 21)[:-1])
+    post = np.stack([0.01 * np.cos(turn), 0.01 * np.sin(turn), z], -1).reshape(-1, 3)
+    axis = _rise()
+    u, v = _across(axis)
+    s, turn = np.meshgrid(np.arange(0.0, 0.12, 0.003), np.linspace(0, 2 * np.pi, 11)[:-1])
+    peg = PEG_ROOT + s[..., None] * axis + PEG_RADIUS * (np.cos(turn)[..., None] * u + np.sin(turn)[..., None] * v)
+    return np.concatenate([post, peg.reshape(-1, 3)])
+
+
+def _ring(at: float, offset: np.ndarray, hole: float = 0.011) -> np.ndarray:
+    """A handle's cloud: two rings of `hole` radius, 1 cm apart, around the peg `at` metres from
+    its root, their centre `offset` off its axis."""
+    axis = _rise()
+    u, v = _across(axis)
+    turn = np.linspace(0, 2 * np.pi, 41)[:-1, None]
+    circle = hole * (np.cos(turn) * u + np.sin(turn) * v)
+    centre = PEG_ROOT + at * axis + offset
+    return np.concatenate([centre + circle + d * axis for d in (-0.005, 0.0, 0.005)])
+
+
+def test_the_peg_line_is_refitted_past_the_post_at_its_root():
+    """Beside the root, the first ball about B holds the post too and tilts the first fit."""
+    A = _rack()
+    for at in (0.03, 0.06):  # at 3 cm the plain fit of the ball is 4.6 deg off
+        point, axis = peg_line(A, _ring(at, np.zeros(3)))
+        assert np.degrees(np.arccos(axis @ _rise())) < 2.0, at  # and pointing away from the rack
+        v = point - PEG_ROOT
+        assert np.linalg.norm(v - (v @ axis) * axis) < 2e-3, "on the axis, not on the surface"
+
+
+def test_no_peg_line_when_B_is_far_from_A():
+    assert peg_line(_rack(), _ring(0.06, np.zeros(3)) + [0.0, 0.2, 0.0]) is None
+
+
+def test_the_threading_shift_centres_an_off_centre_handle_on_the_peg():
+    A = _rack()
+    u, v = _across(_rise())
+    for offset in (0.004 * u - 0.005 * v, 0.006 * v, np.zeros(3)):
+        shift, gap = threading_shift(A, _ring(0.06, offset), _rise(), 0.1)
+        assert np.linalg.norm(shift + offset) <= 1.5e-3, (offset, shift)
+        assert abs(shift @ _rise()) < 1e-12, "only across the peg"
+        assert gap > 0.011 - PEG_RADIUS - 1.5e-3
+
+
+def test_the_threading_shift_stays_within_its_reach():
+    A = _rack()
+    u, _ = _across(_rise())
+    shift, _ = threading_shift(A, _ring(0.06, 0.03 * u), _rise(), 0.1)  # the peg outside the ring
+    assert np.all(np.abs(np.stack(_across(_rise())) @ shift) <= THREAD_REACH_M + 1e-3 + 1e-9)
+
+
+def test_a_hang_is_threaded_and_comes_in_along_its_peg():
+    from rndf_sim.demo import place_options
+
+    u, v = _across(_rise())
+    offset = 0.005 * u + 0.004 * v
+    B = _ring(0.06, offset)
+    frame = np.eye(4)
+    frame[:3, 3] = PEG_ROOT + 0.06 * _rise()
+    place = place_options("mug_on_rack", Solution(Pose(np.eye(4)), 0.0, Pose(frame)), {"A": _rack(), "B": B})[0]
+    assert np.degrees(np.arccos(place.approach @ _rise())) < 2.0
+    centre = transform_points(place.T_B, B).mean(0) - PEG_ROOT
+    assert np.linalg.norm(centre - (centre @ _rise()) * _rise()) <= 1.5e-3, "the handle's centre on the peg's axis"
+    np.testing.assert_allclose(place.T_B[:3, :3], np.eye(3))
+
+
+def test_a_hang_is_threaded_again_with_the_mug_as_seen_in_the_hand(monkeypatch):
+    """The mug slid across the peg in the fingers on the carry (the registration does not see a
+    shift that small): the place moves the hand back across by what B's points, as seen at the
+    pre-place, need to thread the peg."""
+    import rndf_sim.demo as demo
+    from rndf_protocol.messages import CaptureReply, ExecuteReply, LocateReply, PlanReply, Trajectory
+
+    u, v = _across(_rise())
+    slid = 0.004 * u - 0.005 * v
+    hand = demo._pre_place(np.eye(4), _rise()).matrix  # grasped at B's frame, placed at T_B = I
+    seen_cloud = transform_points(hand, _ring(0.06, slid))
+    plans = []
+
+    def scripted(session, key, request, reply_type, timeout):
+        if key.endswith("locate"):
+            return LocateReply(Pose(hand), 0.95, 0.001, seen_cloud.astype(np.float32))  # where it should be
+        if key.endswith("capture"):
+            return CaptureReply([], {})
+        if key.endswith("execute"):
+            return ExecuteReply(True, "ok", np.zeros(7))
+        plans.append(request)
+        return PlanReply(Trajectory(np.ones(1), np.zeros((1, 7)), np.zeros(1)), {})
+
+    monkeypatch.setattr(demo, "call", scripted)
+    planned = PlanReply(Trajectory(np.zeros(1), np.zeros((1, 7)), np.zeros(1)), {})
+    plan = demo.PickAndPlace(planned, planned, planned, np.eye(4), np.eye(4), _rise())
+    ep = demo.Episode("mug_on_rack", 0)
+    demo.carry_and_place(ep, None, plan, {"A": _rack(), "B": _ring(0.06, np.zeros(3))}, 1.0, hangs=True)
+    (request,) = plans
+    np.testing.assert_allclose(request.waypoints[1].matrix[:3, :3], np.eye(3))
+    assert np.linalg.norm(request.waypoints[1].matrix[:3, 3] + slid) <= 1.5e-3
+    assert ep.in_hand["corrected"] and not ep.in_hand["shift_mm"]
