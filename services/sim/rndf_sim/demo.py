@@ -377,8 +377,7 @@ def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, time
             # the registration is 4.5-6 mm off for a mug tilted to hang, the peg leaves 2-4 mm
             in_place = transform_points(place @ np.linalg.inv(hand), seen.cloud)
             across, _ = threading_shift(clouds["A"], in_place, plan.approach, APPROACH_M)
-            place = place.copy()
-            place[:3, 3] += across
+            place[:3, 3] += across  # a fresh product either way: nothing else holds it
             ep.in_hand["threaded_mm"] = round(float(np.linalg.norm(across)) * 1e3, 1)
         if corrected or (trusted and hangs):
             held = transform_points(np.linalg.inv(hand) @ seen.motion.matrix, clouds["B"])  # in the hand's frame

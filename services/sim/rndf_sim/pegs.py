@@ -17,6 +17,7 @@ from scipy.spatial import cKDTree
 PEG_SEARCH_RADII_M = (0.03, 0.022, 0.016)  # smaller balls when a rack's post or a peg root crowds the first
 PEG_ELONGATION = 4.0  # the main axis's variance over the next one's: a peg, not a blob
 PEG_REFIT_RADIUS_M = 0.008  # peg surface points lie within a peg's radius (<= 7 mm) of its axis
+PEG_REFIT_HALF_LENGTH_M = 0.04  # along the axis, either side of the fit's middle
 THREAD_REACH_M = 0.009  # the most a place is moved across its peg, each way (a larger move can slip the handle off it)
 THREAD_COARSE_M = 0.003  # the cloud's point spacing; then 1 mm either side of the best
 THREAD_NEAR_M = 0.02  # B's points farther than this from A at the place do not set the least clearance
@@ -48,7 +49,9 @@ def peg_line(A: np.ndarray, B_placed: np.ndarray) -> tuple[np.ndarray, np.ndarra
     for _ in range(3):
         offset = A - middle
         along = offset @ axis
-        on_peg = A[(np.linalg.norm(offset - along[:, None] * axis, axis=1) < PEG_REFIT_RADIUS_M) & (np.abs(along) < 0.04)]
+        on_peg = A[
+            (np.linalg.norm(offset - along[:, None] * axis, axis=1) < PEG_REFIT_RADIUS_M) & (np.abs(along) < PEG_REFIT_HALF_LENGTH_M)
+        ]
         if len(on_peg) < 8:
             break
         middle, refit, _ = _main_axis(on_peg)
