@@ -30,11 +30,22 @@ logging.getLogger("toppra").setLevel(logging.WARNING)
 ACCELERATION_LIMIT = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
 
 
-# the largest joint move between two checks along a motion: 0.05 rad moves a point 0.8 m from
-# the base by 4 cm, so a carried mug passed through a 1 cm peg unseen (and pushed the rack 11 cm)
+# the largest joint move between two checks of the arm along a motion (OMPL: 1 % of the space's
+# ~15 rad extent between checks)
 FREE_CHECK_STEP_RAD = 0.05
-CARRY_CHECK_STEP_RAD = 0.015
-FREE_OMPL_RESOLUTION = 0.01  # OMPL's check spacing, a fraction of the space's extent (~15 rad)
+FREE_OMPL_RESOLUTION = 0.01
+# a carried point keeps this far from every obstacle point, and this far above the table
+CARRIED_CLEARANCE_M = 0.005
+CARRIED_TABLE_CLEARANCE_M = 0.003
+# clearances are measured only up to this (a bounded nearest-neighbour query is 10x faster)
+CLEARANCE_HORIZON_M = 0.05
+# between two configurations each carried point is taken to move along the straight line between
+# its two positions; it really moves on an arc, bowed from that line by under 1 % of its length
+# for the <= 0.05 rad steps checked, which this factor covers
+ARC_ALLOWANCE = 1.1
+# a point moving less than this between two checked configurations that both keep clear cannot
+# have passed through anything: each end keeps CARRIED_CLEARANCE_M from every obstacle point
+CARRIED_MIN_MOVE_M = 0.002
 
 
 class Scene:
@@ -48,8 +59,9 @@ class Scene:
         level: np.ndarray | None = None,
         max_tilt_deg: float = 180.0,
     ) -> None:
-        """`carried`: the held object's points; its moves are checked in finer steps
-        (`check_step_rad`), as it passes obstacles as thin as a rack's peg."""
+        """`carried`: the held object's points, in the tool frame. A motion holding it is checked
+        for them continuously, not only at the arm's checks: a mug on a 0.05 rad step moves up to
+        4 cm, past a rack's 1 cm peg unseen (see `segment_valid`)."""
         self.robot = robot
         self.obstacles = obstacles
         self.tree = cKDTree(obstacles) if len(obstacles) else None
@@ -58,29 +70,56 @@ class Scene:
         self.margin = margin
         self.level = level  # (3,) unit axis in the tool frame that must point up, or None
         self.min_level_cos = float(np.cos(np.radians(max_tilt_deg)))
-        self.check_step_rad = FREE_CHECK_STEP_RAD if carried is None else CARRY_CHECK_STEP_RAD
 
-    def valid(self, q: np.ndarray) -> bool:
+    def _arm_valid(self, q: np.ndarray) -> bool:
         centres, radii = self.robot.spheres(q)
         if np.any(centres[2:, 2] - radii[2:] < self.table_height):  # the lowest links sit near the base
             return False
         if self.tree is not None and np.any(self.tree.query(centres)[0] < radii + self.margin):
             return False
-        if self.carried is not None or self.level is not None:
-            T = self.robot.fk(q)
-        if self.level is not None and T[2, :3] @ self.level < self.min_level_cos:
+        return self.level is None or self.robot.fk(q)[2, :3] @ self.level >= self.min_level_cos
+
+    def _carried_clearance(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The carried points in the world (M, 3), and how far each may move before it comes
+        within its clearance of an obstacle or the table (M,; negative: too close already)."""
+        pts = transform_points(self.robot.fk(q), self.carried)
+        room = pts[:, 2] - self.table_height - CARRIED_TABLE_CLEARANCE_M
+        if self.tree is not None:
+            near = self.tree.query(pts, distance_upper_bound=CLEARANCE_HORIZON_M)[0]
+            room = np.minimum(room, np.minimum(near, CLEARANCE_HORIZON_M) - CARRIED_CLEARANCE_M)
+        return pts, room
+
+    def valid(self, q: np.ndarray) -> bool:
+        if not self._arm_valid(q):
             return False
-        if self.carried is not None:
-            pts = transform_points(T, self.carried)
-            if np.any(pts[:, 2] < self.table_height + 0.003):
-                return False
-            if self.tree is not None and np.any(self.tree.query(pts)[0] < 0.005):
-                return False
-        return True
+        return self.carried is None or bool(self._carried_clearance(q)[1].min() > 0)
 
     def segment_valid(self, a: np.ndarray, b: np.ndarray) -> bool:
-        n = max(2, int(np.ceil(np.abs(b - a).max() / self.check_step_rad)) + 1)
-        return all(self.valid(a + (b - a) * s) for s in np.linspace(0, 1, n))
+        """The straight joint segment a-b: the arm checked every FREE_CHECK_STEP_RAD; carried
+        points continuously, by clearance: between two checked configurations a point whose
+        clearances at the two ends add up to more than the way it moves cannot touch anything
+        on the way; where some point's do not, the interval is halved and looked at again."""
+        n = max(2, int(np.ceil(np.abs(b - a).max() / FREE_CHECK_STEP_RAD)) + 1)
+        qs = [a + (b - a) * s for s in np.linspace(0, 1, n)]
+        if not all(self._arm_valid(q) for q in qs):
+            return False
+        if self.carried is None:
+            return True
+        ends = [self._carried_clearance(q) for q in qs]
+        if any(room.min() <= 0 for _, room in ends):
+            return False
+        return all(self._carried_clear_between(qs[k], qs[k + 1], ends[k], ends[k + 1]) for k in range(n - 1))
+
+    def _carried_clear_between(self, a: np.ndarray, b: np.ndarray, at_a: tuple, at_b: tuple) -> bool:
+        (pa, room_a), (pb, room_b) = at_a, at_b
+        moved = np.linalg.norm(pb - pa, axis=1)
+        if np.all(room_a + room_b > ARC_ALLOWANCE * moved) or moved.max() < CARRIED_MIN_MOVE_M:
+            return True
+        mid = (a + b) / 2
+        at_mid = self._carried_clearance(mid)
+        if at_mid[1].min() <= 0:
+            return False
+        return self._carried_clear_between(a, mid, at_a, at_mid) and self._carried_clear_between(mid, b, at_mid, at_b)
 
 
 PLANNER_SEED = 1
@@ -93,6 +132,28 @@ def _seed_once() -> None:
     from ompl import util as ou
 
     ou.RNG.setSeed(PLANNER_SEED)
+
+
+def _q(state) -> np.ndarray:
+    return np.array([state[i] for i in range(7)])
+
+
+@functools.cache
+def _segment_validator() -> type:
+    from ompl import base as ob
+
+    class SegmentValidator(ob.MotionValidator):
+        """OMPL's motion check, as `Scene.segment_valid`: OMPL's own checks states at fixed
+        steps, too far apart for a carried object (see `Scene`)."""
+
+        def __init__(self, info, scene: Scene) -> None:
+            super().__init__(info)
+            self.scene = scene
+
+        def checkMotion(self, s1, s2, *last_valid) -> bool:  # OMPL's name; the last-valid overload too
+            return bool(self.scene.segment_valid(_q(s1), _q(s2)))
+
+    return SegmentValidator
 
 
 def plan_path(scene: Scene, start: np.ndarray, goal: np.ndarray, timeout_s: float = 2.0) -> list[np.ndarray] | None:
@@ -117,9 +178,12 @@ def plan_path(scene: Scene, start: np.ndarray, goal: np.ndarray, timeout_s: floa
     space.setBounds(bounds)
     setup = og.SimpleSetup(space)
     sp = setup.getStateSpace()  # states must come from the setup's own space (OMPL 2 bindings)
-    setup.setStateValidityChecker(lambda s: bool(scene.valid(np.array([s[i] for i in range(7)]))))
-    resolution = FREE_OMPL_RESOLUTION * scene.check_step_rad / FREE_CHECK_STEP_RAD
-    setup.getSpaceInformation().setStateValidityCheckingResolution(resolution)
+    setup.setStateValidityChecker(lambda s: bool(scene.valid(_q(s))))
+    info = setup.getSpaceInformation()
+    info.setStateValidityCheckingResolution(FREE_OMPL_RESOLUTION)
+    if scene.carried is not None:
+        validator = _segment_validator()(info, scene)  # held here for as long as OMPL uses it
+        info.setMotionValidator(validator)
     a, b = sp.allocState(), sp.allocState()
     for i in range(7):
         a[i], b[i] = float(start[i]), float(goal[i])
@@ -127,9 +191,9 @@ def plan_path(scene: Scene, start: np.ndarray, goal: np.ndarray, timeout_s: floa
     setup.setPlanner(og.RRTConnect(setup.getSpaceInformation()))
     if not setup.solve(timeout_s) or not setup.haveExactSolutionPath():
         return None
-    setup.simplifySolution()
+    setup.simplifySolution(timeout_s)  # unbounded, it took 20-45 s on some carries
     path = setup.getSolutionPath()
-    return [np.array([path.getState(k)[i] for i in range(7)]) for k in range(path.getStateCount())]
+    return [_q(path.getState(k)) for k in range(path.getStateCount())]
 
 
 def time_path(robot: Panda, waypoints: list[np.ndarray], speed: float = 0.5, dt: float = 1 / 60) -> tuple[np.ndarray, np.ndarray]:

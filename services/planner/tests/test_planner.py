@@ -148,10 +148,11 @@ def test_a_start_just_past_a_limit_is_planned_from_within_it(core):
         core.plan(PlanRequest(start, [_down(0.5, 0.0, 0.8)]))
 
 
-def test_a_carried_object_is_checked_in_steps_fine_enough_for_a_peg(core):
+def test_a_carried_object_is_checked_between_the_arms_checks(core):
     """The arm swings its base joint by 0.2 rad holding a point 10 cm below the hand; a peg-thin
-    cluster of obstacle points lies on that point's arc half-way between two checks 0.05 rad
-    apart: the free-space step misses it, the carrying step does not."""
+    cluster of obstacle points lies on that point's arc half-way between two of the arm's
+    checks 0.05 rad apart: both of those configurations are clear, the motion is not. Moved
+    off the arc by 2 cm, the same peg leaves the motion clear."""
     from rndf_planner.planning import FREE_CHECK_STEP_RAD
     from rndf_protocol.messages import transform_points
 
@@ -160,11 +161,12 @@ def test_a_carried_object_is_checked_in_steps_fine_enough_for_a_peg(core):
     goal[0] += 0.2
     held = np.array([[0.0, 0.0, 0.1]])  # in the tool frame: ahead of the fingers
     between = start.copy()
-    between[0] += 0.075  # half-way between the coarse checks at 0.05 and 0.1 rad
+    between[0] += 1.5 * FREE_CHECK_STEP_RAD  # half-way between the arm's checks at 0.05 and 0.1 rad
     at = transform_points(core.robot.fk(between), held)[0]
     peg = at + np.linspace(-0.005, 0.005, 5)[:, None] * [0.0, 0.0, 1.0]
     scene = Scene(core.robot, peg, core.cfg.table_height, carried=held)
-    assert scene.valid(start) and scene.valid(goal)
+    checks = [start + (goal - start) * s for s in np.linspace(0, 1, 5)]
+    assert all(scene.valid(q) for q in checks), "every one of the arm's checks is clear of the peg"
     assert not scene.segment_valid(start, goal)
-    scene.check_step_rad = FREE_CHECK_STEP_RAD
-    assert scene.segment_valid(start, goal), "the coarse step passes through it"
+    aside = Scene(core.robot, peg + [0.0, 0.0, 0.02], core.cfg.table_height, carried=held)
+    assert aside.segment_valid(start, goal), "2 cm off the arc, the peg is passed"
