@@ -390,6 +390,9 @@ class PlanReply:
 @dataclass
 class ExecuteRequest:
     trajectory: Trajectory
+    # a guarded motion: the arm stops and holds where the force from outside on the hand and
+    # what it holds (a wrist force sensor's reading, less the grip) passes this; 0: never
+    stop_force_n: float = 0.0
 
 
 @dataclass
@@ -397,6 +400,9 @@ class ExecuteReply:
     ok: bool
     message: str = ""
     final_positions: np.ndarray | None = field(default=None, metadata=array(7))
+    stopped: bool = False  # a guarded motion stopped by contact before its end
+    force: np.ndarray | None = field(default=None, metadata=array(3))  # world frame, N: that contact's force
+    tool_pose: Pose | None = None  # the hand where the motion ended
 
 
 # --- sim (the stand-in for robot + cameras) -------------------------------------------------

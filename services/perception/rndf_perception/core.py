@@ -133,10 +133,19 @@ class PerceptionCore:
         target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(expected))
         reg = o3d.pipelines.registration
         T = np.eye(4)
-        # coarse to fine; the last, under 4 mm, leaves out what the earlier view lacks (a mug's
-        # bottom, seen once it is tilted in the hand: 3-5 mm off at 7.5 mm, 2.5-3.7 at 3.75)
-        for distance in self.cfg.locate_distance / np.array([1, 2, 4, 8]):
+        for distance in self.cfg.locate_distance / np.array([1, 2, 4, 8]):  # coarse to fine
             result = reg.registration_icp(source, target, distance, T, reg.TransformationEstimationPointToPoint())
             T = result.transformation
+        # the earlier cloud lacks what lay within `plane_distance` of the table (cut as table):
+        # the seen points that, taken back to where it was seen, fall there have no counterpart
+        # and pulled the fit toward the object's base (a mug tilted in the hand to hang, its
+        # bottom in view: 3-5 mm off along the hand's axis, 2-2.6 mm with them left out)
+        back = transform_points(np.linalg.inv(req.expected.matrix) @ T, seen)
+        comparable = seen[back[:, 2] > self.cfg.table_height + self.cfg.plane_distance + self.cfg.voxel]
+        if len(comparable) >= self.cfg.min_object_points and len(comparable) < len(seen):
+            source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(comparable))
+            for distance in self.cfg.locate_distance / np.array([2, 4, 8]):
+                result = reg.registration_icp(source, target, distance, T, reg.TransformationEstimationPointToPoint())
+                T = result.transformation
         motion = np.linalg.inv(T) @ req.expected.matrix
         return LocateReply(Pose(motion), float(result.fitness), float(result.inlier_rmse), seen.astype(np.float32))

@@ -129,3 +129,23 @@ def test_locate_leaves_out_what_has_not_moved(world):
     assert cKDTree(clouds["A"]).query(reply.cloud)[0].min() > 0.006, "none of the rack's points"
     with pytest.raises(InvalidArgument, match="static"):
         PerceptionCore().locate(LocateRequest(frames, clouds["B"], Pose(move), static=np.full((5, 3), np.nan)))
+
+
+def test_locate_compares_only_what_the_earlier_view_could_see(world):
+    """A mug turned 85 deg in the air, as a hand turns it to hang: its bottom, cut away with the
+    table from the earlier cloud, is in view now. Those points have no counterpart and pulled
+    the fit 3.5 mm toward the mug's base; left out, the mug is located within 3 mm."""
+    _scene(world, "rack", "mug", 1043)
+    reference = PerceptionCore().segment(SegmentRequest(_frames(world, 4, 0.0), {"A": "rack", "B": "mug"})).clouds["B"]
+    centre = reference.mean(0)
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_euler("x", 85, degrees=True).as_matrix()
+    turn[:3, 3] = centre - turn[:3, :3] @ centre + [0.0, 0.0, 0.15]
+    world.set_pose("B", turn @ world.pose("B"))
+    told = turn.copy()
+    told[:3, 3] += [0.01, 0.0, -0.005]
+    reply = PerceptionCore().locate(LocateRequest(_frames(world, 4, 0.002), reference, Pose(told)))
+    bottom_in_view = transform_points(np.linalg.inv(turn), reply.cloud)[:, 2] < TABLE_HEIGHT + 0.006
+    assert bottom_in_view.sum() > 20, "the test shows nothing: the mug's bottom is not in view"
+    error = transform_points(reply.motion.matrix, centre[None])[0] - transform_points(turn, centre[None])[0]
+    assert np.linalg.norm(error) < 0.003, f"{1e3 * np.linalg.norm(error):.1f} mm off"

@@ -132,6 +132,8 @@ class PlannerCore:
             vel = np.abs(np.diff(traj.positions, axis=0)) / np.diff(traj.times)[:, None]
             if np.any(vel > self.robot.velocity_limit * 1.05):
                 raise InvalidArgument("trajectory: exceeds the Panda's joint velocity limits")
+        if not req.stop_force_n >= 0:
+            raise InvalidArgument(f"stop_force_n: must be >= 0 (0: not guarded), got {req.stop_force_n}")
         if self.driver is None:
             raise Unavailable("no robot driver is connected to this planner")
         return self.driver(req)

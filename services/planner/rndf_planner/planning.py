@@ -101,13 +101,15 @@ class Scene:
         on the way; where some point's do not, the interval is halved and looked at again."""
         n = max(2, int(np.ceil(np.abs(b - a).max() / FREE_CHECK_STEP_RAD)) + 1)
         qs = [a + (b - a) * s for s in np.linspace(0, 1, n)]
-        if not all(self._arm_valid(q) for q in qs):
+        if not all(self._arm_valid(qs[k]) for k in _coarse_first(n)):
             return False
         if self.carried is None:
             return True
-        ends = [self._carried_clearance(q) for q in qs]
-        if any(room.min() <= 0 for _, room in ends):
-            return False
+        ends = {}
+        for k in _coarse_first(n):
+            ends[k] = self._carried_clearance(qs[k])
+            if ends[k][1].min() <= 0:
+                return False
         return all(self._carried_clear_between(qs[k], qs[k + 1], ends[k], ends[k + 1]) for k in range(n - 1))
 
     def _carried_clear_between(self, a: np.ndarray, b: np.ndarray, at_a: tuple, at_b: tuple) -> bool:
@@ -120,6 +122,21 @@ class Scene:
         if at_mid[1].min() <= 0:
             return False
         return self._carried_clear_between(a, mid, at_a, at_mid) and self._carried_clear_between(mid, b, at_mid, at_b)
+
+
+def _coarse_first(n: int) -> list[int]:
+    """0..n-1 in halving strides (the ends, the middle, the quarters, ...): a motion through an
+    obstacle is refused after a few checks, not after all those up to it (as OMPL's own)."""
+    order = list(dict.fromkeys([0, n - 1]))
+    seen = set(order)
+    stride = 1 << (n - 1).bit_length()
+    while stride:
+        for k in range(0, n, stride):
+            if k not in seen:
+                seen.add(k)
+                order.append(k)
+        stride //= 2
+    return order
 
 
 PLANNER_SEED = 1

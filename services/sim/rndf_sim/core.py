@@ -81,11 +81,16 @@ class SimCore:
             raise InvalidArgument("trajectory: times (T,), positions (T, 7) and gripper (T,) must agree")
         if np.any(np.diff(traj.times) <= 0) or traj.times[0] < 0:
             raise InvalidArgument("trajectory.times: must start at >= 0 and increase strictly")
+        if not req.stop_force_n >= 0:
+            raise InvalidArgument(f"stop_force_n: must be >= 0 (0: not guarded), got {req.stop_force_n}")
         with self._lock:
-            final = self.world.follow(traj.times, traj.positions, traj.gripper)
+            final, force = self.world.follow(traj.times, traj.positions, traj.gripper, stop_force_n=req.stop_force_n)
+            tool = Pose(self.world.tcp_pose())
+        if force is not None:
+            return ExecuteReply(True, f"stopped by a contact of {np.linalg.norm(force):.1f} N", final, True, force, tool)
         error = float(np.abs(final - traj.positions[-1]).max())
         ok = error < 0.05
-        return ExecuteReply(ok, "ok" if ok else f"tracking error {error:.3f} rad at the end (blocked by contact?)", final)
+        return ExecuteReply(ok, "ok" if ok else f"tracking error {error:.3f} rad at the end (blocked by contact?)", final, tool_pose=tool)
 
     def judge(self, req: JudgeRequest) -> JudgeReply:
         from rndf_sim.relations import judge

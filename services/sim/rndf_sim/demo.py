@@ -339,19 +339,76 @@ def seen_place(T_B: np.ndarray, motion: np.ndarray, hand: np.ndarray) -> np.ndar
     return T_B @ np.linalg.inv(motion) @ hand
 
 
-def _execute(session, plan: PlanReply, timeout: float) -> ExecuteReply:
-    done = call(session, keys.verb("planner", "execute"), ExecuteRequest(plan.trajectory), ExecuteReply, timeout * 3)
+def _execute(session, plan: PlanReply, timeout: float, stop_force_n: float = 0.0) -> ExecuteReply:
+    done = call(session, keys.verb("planner", "execute"), ExecuteRequest(plan.trajectory, stop_force_n), ExecuteReply, timeout * 3)
     if not done.ok:
         raise Internal(done.message)
     return done
+
+
+# A handle goes onto its peg with 1.5-8 mm to spare, and B is seen in the hand 2-2.6 mm off: the
+# straight way in is a guarded motion. A contact of HANG_STOP_FORCE_N stops it (the rack, a free
+# body, slid under 0.5-2 N; unguarded the hand pushed it 2-7 cm); stopped short of the place, B
+# backs out and comes in again moved HANG_SEARCH_STEP_M across the peg the way the contact pushed
+# it, up to HANG_TRIES times, and is let go where the last try stopped: held at a peg's end, a
+# mug often still drops onto the peg and hangs (4 of the 7 hung in 20 in-process episodes)
+HANG_STOP_FORCE_N = 1.5
+HANG_SEARCH_STEP_M = 0.003
+HANG_TRIES = 4
+# stopped within this of the place, the handle is round the peg: B is let go there
+HANG_ARRIVED_M = 0.015
+
+
+def insert_request(start: np.ndarray, place: np.ndarray, approach: np.ndarray, carried: np.ndarray, obstacles: np.ndarray) -> PlanRequest:
+    """Holding B, straight to the pre-place (from the pre-place, or from a stop near it), then
+    straight in along `approach`."""
+    return PlanRequest(start, [_pre_place(place, approach), Pose(place)], obstacles, [True, True], [0.0, 0.0], carried, gripper_start=0.0)
+
+
+def release_request(start: np.ndarray, hand: np.ndarray, obstacles: np.ndarray) -> PlanRequest:
+    """Open where the hand is, then back out along the hand's own axis (out of the grasp: back
+    along the peg the fingers would drag the handle with them)."""
+    backed_out = _offset(hand, -hand[:3, 2] * APPROACH_M)
+    return PlanRequest(start, [Pose(hand), backed_out], obstacles, [True, True], [0.08, 0.08], gripper_start=0.0)
+
+
+def hang(
+    ep: Episode, session, start: np.ndarray, place: np.ndarray, approach: np.ndarray, carried: np.ndarray, A: np.ndarray, timeout: float
+) -> None:
+    """B in the hand at the pre-place, hung on its peg by guarded straight moves in (see
+    HANG_STOP_FORCE_N), then let go and the hand backed out. A first way in that the arm cannot
+    reach is a NotFound; later ones end the search where it is."""
+    q, target, stops = start, place, []
+    for attempt in range(HANG_TRIES):
+        try:
+            insert = call(session, keys.verb("planner", "plan"), insert_request(q, target, approach, carried, A), PlanReply, timeout)
+        except NotFound:
+            if attempt == 0:
+                raise
+            break
+        done = _execute(session, insert, timeout, HANG_STOP_FORCE_N)
+        q, hand = done.final_positions, done.tool_pose.matrix
+        if not done.stopped:
+            break
+        short = float((hand[:3, 3] - target[:3, 3]) @ approach)
+        stops.append({"short_mm": round(short * 1e3, 1), "force_n": round(float(np.linalg.norm(done.force)), 1)})
+        if short < HANG_ARRIVED_M:
+            break
+        across = done.force - (done.force @ approach) * approach
+        target = target.copy()
+        target[:3, 3] += HANG_SEARCH_STEP_M * across / max(float(np.linalg.norm(across)), 1e-9)
+    ep.in_hand["stops"] = stops
+    release = call(session, keys.verb("planner", "plan"), release_request(q, hand, A), PlanReply, timeout)
+    _execute(session, release, timeout)
 
 
 def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, timeout: float, hangs: bool) -> None:
     """B held: carried to the pre-place, looked at there (`perception/locate`: held by friction,
     it may have turned or slid in the fingers on the lift and the carry), then set in place from
     where it is seen, not where it was grasped; a hang is threaded onto its peg again with B's
-    points as seen (`pegs.threading_shift`). A view that is not trusted, or a corrected place
-    the arm cannot reach in straight lines, leaves the place as planned."""
+    points as seen (`pegs.threading_shift`) and put on by guarded moves (`hang`). A view that is
+    not trusted, or a corrected place the arm cannot reach in straight lines, leaves the place
+    as planned."""
     G, T_B = plan.G, plan.T_B
     hand = _pre_place(T_B @ G, plan.approach).matrix  # where the carry left the hand
     at_pre_place = ep.run("carry", lambda: _execute(session, plan.carry, timeout))
@@ -362,7 +419,8 @@ def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, time
         seen = ep.run("locate", lambda: call(session, keys.verb("perception", "locate"), request, LocateReply, timeout))
     except NotFound:
         seen = None  # B not near the hand: the judge will tell where it is
-    final = plan.place
+    grasped = transform_points(np.linalg.inv(G), clouds["B"])  # B in the hand's frame, as grasped
+    place, held, replan = T_B @ G, grasped, False
     if seen is not None:
         moved = transform_points(seen.motion.matrix, clouds["B"]) - transform_points(expected, clouds["B"])
         shift = float(np.linalg.norm(moved, axis=1).max())
@@ -371,22 +429,41 @@ def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, time
             ep.recording.cloud("B_in_hand", seen.cloud)
         trusted = seen.fitness >= LOCATE_MIN_FITNESS and shift <= LOCATE_SHIFT_M[1]
         corrected = trusted and shift >= LOCATE_SHIFT_M[0]
-        place = seen_place(T_B, seen.motion.matrix, hand) if corrected else T_B @ G
+        if corrected:
+            place = seen_place(T_B, seen.motion.matrix, hand)
         if trusted and hangs:
             # B's points as seen now, brought in with the hand, threaded onto the peg directly:
             # the registration is 4.5-6 mm off for a mug tilted to hang, the peg leaves 2-4 mm
             in_place = transform_points(place @ np.linalg.inv(hand), seen.cloud)
             across, _ = threading_shift(clouds["A"], in_place, plan.approach, APPROACH_M)
-            place[:3, 3] += across  # a fresh product either way: nothing else holds it
+            place = place.copy()
+            place[:3, 3] += across
             ep.in_hand["threaded_mm"] = round(float(np.linalg.norm(across)) * 1e3, 1)
-        if corrected or (trusted and hangs):
+        replan = corrected or (trusted and hangs)
+        if replan:
             held = transform_points(np.linalg.inv(hand) @ seen.motion.matrix, clouds["B"])  # in the hand's frame
-            request = place_request(at_pre_place.final_positions, place, plan.approach, held, clouds["A"], hangs)
+    q = at_pre_place.final_positions
+    if hangs:
+
+        def hang_here_or_as_planned() -> None:
             try:
-                final = call(session, keys.verb("planner", "plan"), request, PlanReply, timeout)
-            except NotFound:
-                pass  # out of the arm's straight reach: the place as planned
-            ep.in_hand["corrected"] = final is not plan.place
+                hang(ep, session, q, place, plan.approach, held, clouds["A"], timeout)
+                ep.in_hand["corrected"] = replan
+            except NotFound:  # out of the arm's straight reach: the place as planned
+                hang(ep, session, q, T_B @ G, plan.approach, grasped, clouds["A"], timeout)
+                ep.in_hand["corrected"] = False
+
+        ep.run("place", hang_here_or_as_planned)
+        return
+    final = plan.place
+    if replan:
+        try:
+            final = call(
+                session, keys.verb("planner", "plan"), place_request(q, place, plan.approach, held, clouds["A"], hangs), PlanReply, timeout
+            )
+        except NotFound:
+            pass  # out of the arm's straight reach: the place as planned
+        ep.in_hand["corrected"] = final is not plan.place
     ep.run("place", lambda: _execute(session, final, timeout))
 
 

@@ -24,6 +24,7 @@ from rndf_sim.objects import ObjectInstance
 TABLE_HEIGHT = 0.625  # top of pybullet_data's table/table.urdf
 ARM_JOINTS = list(range(7))
 FINGER_JOINTS = [9, 10]
+HAND_LINKS = (8, 9, 10)  # panda_hand and its fingers: what a wrist force sensor carries
 TCP_LINK = 11  # panda_grasptarget: between the fingertips, z approach, y closing
 HOME = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
 WORKSPACE_CENTRE = np.array([0.55, 0.0, TABLE_HEIGHT])
@@ -271,16 +272,42 @@ class World:
         state = pb.getLinkState(self.robot, TCP_LINK, computeForwardKinematics=True, physicsClientId=self.client)
         return pb_to_pose(state[4], state[5])
 
-    def follow(self, times: np.ndarray, positions: np.ndarray, gripper: np.ndarray, settle_s: float = 0.3) -> np.ndarray:
+    def follow(
+        self, times: np.ndarray, positions: np.ndarray, gripper: np.ndarray, settle_s: float = 0.3, stop_force_n: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         """Track a timed joint trajectory with position control at the physics rate (240 Hz),
-        the gripper commanded alongside; objects move only through contact and friction."""
+        the gripper commanded alongside; objects move only through contact and friction.
+        -> (the final joint positions, None), or with `stop_force_n` > 0 a guarded motion: where
+        `hand_force` first passes it the arm holds where it is -> (those positions, that force)."""
         dt = 1 / 240
         for t in np.arange(0.0, float(times[-1]) + settle_s, dt):
             q = np.array([np.interp(t, times, positions[:, j]) for j in range(7)])
             width = float(gripper[min(np.searchsorted(times, t, side="right") - 1, len(gripper) - 1)])
             self._command(q, width)
             pb.stepSimulation(physicsClientId=self.client)
-        return self.joint_state()[0]
+            if stop_force_n > 0 and np.linalg.norm(force := self.hand_force()) > stop_force_n:
+                here = self.joint_state()[0]
+                self._command(here, width)
+                self.step(settle_s)
+                return self.joint_state()[0], force
+        return self.joint_state()[0], None
+
+    def hand_force(self) -> np.ndarray:
+        """(3,) world-frame force from outside on the hand and on what its fingers hold: what a
+        wrist force sensor reads, less the grip (the fingers' squeeze on the held object cancels)."""
+        force = np.zeros(3)
+        touching = pb.getContactPoints(bodyA=self.robot, physicsClientId=self.client)
+        hand = [c for c in touching if c[3] in HAND_LINKS]
+        held = {c[2] for c in hand if c[3] in FINGER_JOINTS}
+        # c[7]: the contact normal on body B, pointing to body A; c[9]: the normal force
+        for c in hand:
+            if c[2] not in held:
+                force += c[9] * np.asarray(c[7])
+        for body in held:
+            for c in pb.getContactPoints(bodyA=body, physicsClientId=self.client):
+                if c[2] != self.robot:
+                    force += c[9] * np.asarray(c[7])
+        return force
 
     # --- cameras ------------------------------------------------------------------------------
 

@@ -108,7 +108,7 @@ def test_a_hang_is_threaded_again_with_the_mug_as_seen_in_the_hand(monkeypatch):
         if key.endswith("capture"):
             return CaptureReply([], {})
         if key.endswith("execute"):
-            return ExecuteReply(True, "ok", np.zeros(7))
+            return ExecuteReply(True, "ok", np.zeros(7), tool_pose=plans[-1].waypoints[-1] if plans else Pose.identity())
         plans.append(request)
         return PlanReply(Trajectory(np.ones(1), np.zeros((1, 7)), np.zeros(1)), {})
 
@@ -117,7 +117,47 @@ def test_a_hang_is_threaded_again_with_the_mug_as_seen_in_the_hand(monkeypatch):
     plan = demo.PickAndPlace(planned, planned, planned, np.eye(4), np.eye(4), _rise())
     ep = demo.Episode("mug_on_rack", 0)
     demo.carry_and_place(ep, None, plan, {"A": _rack(), "B": _ring(0.06, np.zeros(3))}, 1.0, hangs=True)
-    (request,) = plans
-    np.testing.assert_allclose(request.waypoints[1].matrix[:3, :3], np.eye(3))
-    assert np.linalg.norm(request.waypoints[1].matrix[:3, 3] + slid) <= 1.5e-3
-    assert ep.in_hand["corrected"] and not ep.in_hand["shift_mm"]
+    insert, release = plans
+    np.testing.assert_allclose(insert.waypoints[1].matrix[:3, :3], np.eye(3))
+    assert np.linalg.norm(insert.waypoints[1].matrix[:3, 3] + slid) <= 1.5e-3
+    assert ep.in_hand["corrected"] and not ep.in_hand["shift_mm"] and ep.in_hand["stops"] == []
+    assert release.gripper == [0.08, 0.08], "let go where the way in ended"
+
+
+def test_a_hang_stopped_by_a_contact_comes_in_again_moved_the_way_it_was_pushed(monkeypatch):
+    """The guarded way in stops 4 cm short, pushed across the peg (and back): B backs out and
+    comes in again moved HANG_SEARCH_STEP_M across the way it was pushed; stopped again within
+    HANG_ARRIVED_M of the place, it is let go there."""
+    import rndf_sim.demo as demo
+    from rndf_protocol.messages import ExecuteReply, PlanReply, Trajectory
+
+    approach = _rise()
+    u, _ = _across(approach)
+    place = np.eye(4)
+    pushes = iter([(0.04, 5.0 * u + 3.0 * approach), (0.01, 6.0 * approach)])  # (short of the place, force)
+    plans, stops = [], []
+
+    def scripted(session, key, request, reply_type, timeout):
+        if key.endswith("execute"):
+            target = plans[-1].waypoints[-1].matrix
+            if request.stop_force_n == 0:
+                return ExecuteReply(True, "ok", np.zeros(7), tool_pose=Pose(target))
+            short, force = next(pushes)
+            reached = target.copy()
+            reached[:3, 3] += short * approach
+            stops.append(request.stop_force_n)
+            return ExecuteReply(True, "stopped", np.zeros(7), True, force, Pose(reached))
+        plans.append(request)
+        return PlanReply(Trajectory(np.ones(1), np.zeros((1, 7)), np.zeros(1)), {})
+
+    monkeypatch.setattr(demo, "call", scripted)
+    ep = demo.Episode("mug_on_rack", 0)
+    demo.hang(ep, None, np.zeros(7), place, approach, _ring(0.06, np.zeros(3)), _rack(), 1.0)
+    first, second, release = plans
+    assert stops == [demo.HANG_STOP_FORCE_N] * 2, "both ways in are guarded"
+    np.testing.assert_allclose(first.waypoints[1].matrix, place)
+    np.testing.assert_allclose(second.waypoints[1].matrix[:3, 3], demo.HANG_SEARCH_STEP_M * u, atol=1e-12)
+    np.testing.assert_allclose(second.waypoints[0].matrix[:3, 3], demo.HANG_SEARCH_STEP_M * u + demo.APPROACH_M * approach, atol=1e-12)
+    assert [s["short_mm"] for s in ep.in_hand["stops"]] == [40.0, 10.0]
+    np.testing.assert_allclose(release.waypoints[0].matrix[:3, 3], demo.HANG_SEARCH_STEP_M * u + 0.01 * approach, atol=1e-12)
+    assert release.gripper == [0.08, 0.08] and release.linear == [True, True]

@@ -120,3 +120,38 @@ def test_the_robot_is_filtered_out_of_its_own_cameras(world):
         assert np.isfinite(frames[0][1][frames[0][2] != world.robot]).any()
     finally:
         world.reset_robot(HOME, 0.08)
+
+
+def test_a_guarded_motion_stops_at_a_contact(world):
+    """The hand driven 3 cm into the table: unguarded, the fingers press on against it; guarded
+    at 10 N, the arm holds where the fingers met the table, and says with what force, pushing
+    up."""
+    from rndf_planner.kinematics import Panda
+    from rndf_protocol.messages import ExecuteRequest, Trajectory
+    from rndf_sim.world import ROBOT_BASE, TABLE_HEIGHT
+
+    T_base = np.eye(4)
+    T_base[:3, 3] = ROBOT_BASE
+    robot = Panda(T_base)
+    down = np.eye(4)
+    down[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    line = []
+    for z in np.linspace(0.08, -0.03, 12):  # the fingertips from 8 cm above the table to 3 cm into it
+        down[:3, 3] = [0.5, 0.0, TABLE_HEIGHT + z]
+        line.append(robot.ik(down, line[-1:] or [np.asarray(HOME, float)]))
+    positions = np.asarray(line)
+    trajectory = Trajectory(np.linspace(0.0, 2.0, len(line)), positions, np.zeros(len(line)))
+    core = SimCore(world)
+    world.clear()
+    for guard in (0.0, 10.0):
+        world.reset_robot(positions[0], 0.0)
+        reply = core.follow(ExecuteRequest(trajectory, stop_force_n=guard))
+        if not guard:
+            assert not reply.stopped and reply.tool_pose.matrix[2, 3] < TABLE_HEIGHT + 0.01
+            continue
+        assert reply.ok and reply.stopped and np.linalg.norm(reply.force) > guard
+        assert reply.force[2] > 0.8 * np.linalg.norm(reply.force), "the table pushes the hand up"
+        assert reply.tool_pose.matrix[2, 3] > TABLE_HEIGHT, "it stopped where the fingers met the table"
+    world.reset_robot(HOME, 0.08)
+    with pytest.raises(InvalidArgument, match="stop_force_n"):
+        core.follow(ExecuteRequest(trajectory, stop_force_n=-1.0))
