@@ -398,7 +398,12 @@ def hang(
         target = target.copy()
         target[:3, 3] += HANG_SEARCH_STEP_M * across / max(float(np.linalg.norm(across)), 1e-9)
     ep.in_hand["stops"] = stops
-    release = call(session, keys.verb("planner", "plan"), release_request(q, hand, A), PlanReply, timeout)
+    try:
+        release = call(session, keys.verb("planner", "plan"), release_request(q, hand, A), PlanReply, timeout)
+    except NotFound:  # stopped where the hand cannot back out straight: it only opens
+        release = call(
+            session, keys.verb("planner", "plan"), PlanRequest(q, [Pose(hand)], A, [True], [0.08], gripper_start=0.0), PlanReply, timeout
+        )
     _execute(session, release, timeout)
 
 

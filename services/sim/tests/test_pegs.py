@@ -161,3 +161,28 @@ def test_a_hang_stopped_by_a_contact_comes_in_again_moved_the_way_it_was_pushed(
     assert [s["short_mm"] for s in ep.in_hand["stops"]] == [40.0, 10.0]
     np.testing.assert_allclose(release.waypoints[0].matrix[:3, 3], demo.HANG_SEARCH_STEP_M * u + 0.01 * approach, atol=1e-12)
     assert release.gripper == [0.08, 0.08] and release.linear == [True, True]
+
+
+def test_a_hang_let_go_where_the_hand_cannot_back_out_only_opens(monkeypatch):
+    """The way in ends where backing out along the hand's axis is out of reach: the hand opens
+    where it is rather than the episode failing with B still held."""
+    import rndf_sim.demo as demo
+    from rndf_protocol import NotFound
+    from rndf_protocol.messages import ExecuteReply, PlanReply, Trajectory
+
+    executed, plans = [], []
+
+    def scripted(session, key, request, reply_type, timeout):
+        if key.endswith("execute"):
+            executed.append(request)
+            return ExecuteReply(True, "ok", np.zeros(7), tool_pose=plans[-1].waypoints[-1])
+        if len(request.waypoints) == 2 and request.gripper == [0.08, 0.08]:
+            raise NotFound("waypoints[1]: the straight tool line to it leaves the arm's reach or collides")
+        plans.append(request)
+        return PlanReply(Trajectory(np.ones(1), np.zeros((1, 7)), np.zeros(1)), {})
+
+    monkeypatch.setattr(demo, "call", scripted)
+    demo.hang(demo.Episode("mug_on_rack", 0), None, np.zeros(7), np.eye(4), _rise(), _ring(0.06, np.zeros(3)), _rack(), 1.0)
+    insert, opening = plans
+    assert insert.gripper == [0.0, 0.0] and opening.gripper == [0.08] and len(executed) == 2
+    np.testing.assert_allclose(opening.waypoints[0].matrix, np.eye(4))
