@@ -387,6 +387,8 @@ def hang(
                 raise
             break
         done = _execute(session, insert, timeout, HANG_STOP_FORCE_N)
+        if done.tool_pose is None:
+            raise Internal("the robot driver reports no tool pose: a guarded hang needs it")
         q, hand = done.final_positions, done.tool_pose.matrix
         if not done.stopped:
             break
@@ -438,7 +440,7 @@ def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, time
             place = seen_place(T_B, seen.motion.matrix, hand)
         if trusted and hangs:
             # B's points as seen now, brought in with the hand, threaded onto the peg directly:
-            # the registration is 4.5-6 mm off for a mug tilted to hang, the peg leaves 2-4 mm
+            # the registration is 2-2.6 mm off for a mug tilted to hang, the peg leaves 1.5-8 mm
             in_place = transform_points(place @ np.linalg.inv(hand), seen.cloud)
             across, _ = threading_shift(clouds["A"], in_place, plan.approach, APPROACH_M)
             place = place.copy()
@@ -464,7 +466,7 @@ def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, time
     if replan:
         try:
             final = call(
-                session, keys.verb("planner", "plan"), place_request(q, place, plan.approach, held, clouds["A"], hangs), PlanReply, timeout
+                session, keys.verb("planner", "plan"), place_request(q, place, plan.approach, held, clouds["A"], False), PlanReply, timeout
             )
         except NotFound:
             pass  # out of the arm's straight reach: the place as planned
