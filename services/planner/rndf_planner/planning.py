@@ -101,12 +101,13 @@ class Scene:
         on the way; where some point's do not, the interval is halved and looked at again."""
         n = max(2, int(np.ceil(np.abs(b - a).max() / FREE_CHECK_STEP_RAD)) + 1)
         qs = [a + (b - a) * s for s in np.linspace(0, 1, n)]
-        if not all(self._arm_valid(qs[k]) for k in _coarse_first(n)):
+        order = _coarse_first(n)
+        if not all(self._arm_valid(qs[k]) for k in order):
             return False
         if self.carried is None:
             return True
         ends = {}
-        for k in _coarse_first(n):
+        for k in order:
             ends[k] = self._carried_clearance(qs[k])
             if ends[k][1].min() <= 0:
                 return False
@@ -208,7 +209,7 @@ def plan_path(scene: Scene, start: np.ndarray, goal: np.ndarray, timeout_s: floa
     setup.setPlanner(og.RRTConnect(setup.getSpaceInformation()))
     if not setup.solve(timeout_s) or not setup.haveExactSolutionPath():
         return None
-    setup.simplifySolution(timeout_s)  # unbounded, it took 20-45 s on some carries
+    setup.simplifySolution(timeout_s)  # unbounded, some carries' plans took 22-48 s in all
     path = setup.getSolutionPath()
     return [_q(path.getState(k)) for k in range(path.getStateCount())]
 

@@ -263,6 +263,11 @@ def carry_request(start: np.ndarray, place: np.ndarray, approach: np.ndarray, ca
     return PlanRequest(start, [_pre_place(place, approach)], obstacles, [False], [0.0], carried, gripper_start=0.0)
 
 
+def _out_of_grasp(hand: np.ndarray) -> Pose:
+    """The open hand backed out along its own axis, off the object it let go."""
+    return _offset(hand, -hand[:3, 2] * APPROACH_M)
+
+
 def place_request(
     start: np.ndarray, place: np.ndarray, approach: np.ndarray, carried: np.ndarray, obstacles: np.ndarray, hangs: bool
 ) -> PlanRequest:
@@ -273,7 +278,7 @@ def place_request(
     # out of the grasp along its own axis: back along the peg it dragged the rim along
     # with the fingers round it (for a bottle held from the side, backing out along the
     # hand knocked one of 20 over: in-process 16 against 17/20)
-    backed_out = _offset(place, -place[:3, 2] * APPROACH_M) if hangs else pre_place
+    backed_out = _out_of_grasp(place) if hangs else pre_place
     return PlanRequest(
         start,
         [pre_place, Pose(place), Pose(place), backed_out],
@@ -368,24 +373,41 @@ def insert_request(start: np.ndarray, place: np.ndarray, approach: np.ndarray, c
 def release_request(start: np.ndarray, hand: np.ndarray, obstacles: np.ndarray) -> PlanRequest:
     """Open where the hand is, then back out along the hand's own axis (out of the grasp: back
     along the peg the fingers would drag the handle with them)."""
-    backed_out = _offset(hand, -hand[:3, 2] * APPROACH_M)
-    return PlanRequest(start, [Pose(hand), backed_out], obstacles, [True, True], [0.08, 0.08], gripper_start=0.0)
+    return PlanRequest(start, [Pose(hand), _out_of_grasp(hand)], obstacles, [True, True], [0.08, 0.08], gripper_start=0.0)
 
 
 def hang(
-    ep: Episode, session, start: np.ndarray, place: np.ndarray, approach: np.ndarray, carried: np.ndarray, A: np.ndarray, timeout: float
-) -> None:
+    ep: Episode,
+    session,
+    start: np.ndarray,
+    options: list[tuple[np.ndarray, np.ndarray]],
+    approach: np.ndarray,
+    A: np.ndarray,
+    timeout: float,
+) -> int:
     """B in the hand at the pre-place, hung on its peg by guarded straight moves in (see
-    HANG_STOP_FORCE_N), then let go and the hand backed out. A first way in that the arm cannot
-    reach is a NotFound; later ones end the search where it is."""
-    q, target, stops = start, place, []
-    for attempt in range(HANG_TRIES):
+    HANG_STOP_FORCE_N), then let go and the hand backed out. `options`: (the hand's pose at the
+    place, B's points in the hand's frame), best first; the first whose way in the arm can reach
+    is used and its index returned. None reachable: the planner's NotFound, before anything
+    moved. A later way in out of reach ends the search where it is."""
+
+    def way_in(q: np.ndarray, target: np.ndarray, carried: np.ndarray) -> PlanReply:
+        return call(session, keys.verb("planner", "plan"), insert_request(q, target, approach, carried, A), PlanReply, timeout)
+
+    for used, (target, carried) in enumerate(options):
         try:
-            insert = call(session, keys.verb("planner", "plan"), insert_request(q, target, approach, carried, A), PlanReply, timeout)
-        except NotFound:
-            if attempt == 0:
-                raise
+            insert = way_in(start, target, carried)
             break
+        except NotFound:
+            if used == len(options) - 1:
+                raise
+    q, stops = start, []
+    for attempt in range(HANG_TRIES):
+        if attempt:
+            try:
+                insert = way_in(q, target, carried)
+            except NotFound:
+                break
         done = _execute(session, insert, timeout, HANG_STOP_FORCE_N)
         if done.tool_pose is None:
             raise Internal("the robot driver reports no tool pose: a guarded hang needs it")
@@ -407,6 +429,7 @@ def hang(
             session, keys.verb("planner", "plan"), PlanRequest(q, [Pose(hand)], A, [True], [0.08], gripper_start=0.0), PlanReply, timeout
         )
     _execute(session, release, timeout)
+    return used
 
 
 def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, timeout: float, hangs: bool) -> None:
@@ -451,16 +474,10 @@ def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, time
             held = transform_points(np.linalg.inv(hand) @ seen.motion.matrix, clouds["B"])  # in the hand's frame
     q = at_pre_place.final_positions
     if hangs:
-
-        def hang_here_or_as_planned() -> None:
-            try:
-                hang(ep, session, q, place, plan.approach, held, clouds["A"], timeout)
-                ep.in_hand["corrected"] = replan
-            except NotFound:  # out of the arm's straight reach: the place as planned
-                hang(ep, session, q, T_B @ G, plan.approach, grasped, clouds["A"], timeout)
-                ep.in_hand["corrected"] = False
-
-        ep.run("place", hang_here_or_as_planned)
+        # the place as seen; out of the arm's straight reach, the place as planned
+        options = [(place, held), (T_B @ G, grasped)] if replan else [(place, held)]
+        used = ep.run("place", lambda: hang(ep, session, q, options, plan.approach, clouds["A"], timeout))
+        ep.in_hand["corrected"] = replan and used == 0
         return
     final = plan.place
     if replan:

@@ -152,7 +152,7 @@ def test_a_hang_stopped_by_a_contact_comes_in_again_moved_the_way_it_was_pushed(
 
     monkeypatch.setattr(demo, "call", scripted)
     ep = demo.Episode("mug_on_rack", 0)
-    demo.hang(ep, None, np.zeros(7), place, approach, _ring(0.06, np.zeros(3)), _rack(), 1.0)
+    assert demo.hang(ep, None, np.zeros(7), [(place, _ring(0.06, np.zeros(3)))], approach, _rack(), 1.0) == 0
     first, second, release = plans
     assert stops == [demo.HANG_STOP_FORCE_N] * 2, "both ways in are guarded"
     np.testing.assert_allclose(first.waypoints[1].matrix, place)
@@ -182,7 +182,43 @@ def test_a_hang_let_go_where_the_hand_cannot_back_out_only_opens(monkeypatch):
         return PlanReply(Trajectory(np.ones(1), np.zeros((1, 7)), np.zeros(1)), {})
 
     monkeypatch.setattr(demo, "call", scripted)
-    demo.hang(demo.Episode("mug_on_rack", 0), None, np.zeros(7), np.eye(4), _rise(), _ring(0.06, np.zeros(3)), _rack(), 1.0)
+    demo.hang(demo.Episode("mug_on_rack", 0), None, np.zeros(7), [(np.eye(4), _ring(0.06, np.zeros(3)))], _rise(), _rack(), 1.0)
     insert, opening = plans
     assert insert.gripper == [0.0, 0.0] and opening.gripper == [0.08] and len(executed) == 2
     np.testing.assert_allclose(opening.waypoints[0].matrix, np.eye(4))
+
+
+def test_a_hang_out_of_reach_as_seen_is_put_on_as_planned(monkeypatch):
+    """The way in to the place as seen is out of the arm's straight reach: before anything
+    moves, the way in to the place as planned is used instead; with neither reachable, the
+    planner's NotFound, and nothing was executed."""
+    import pytest
+
+    import rndf_sim.demo as demo
+    from rndf_protocol import NotFound
+    from rndf_protocol.messages import ExecuteReply, PlanReply, Trajectory
+
+    seen, planned = np.eye(4), np.eye(4)
+    seen[:3, 3] = [0.0, 0.01, 0.0]
+    reachable = [planned]
+    executed, plans = [], []
+
+    def scripted(session, key, request, reply_type, timeout):
+        if key.endswith("execute"):
+            executed.append(request)
+            return ExecuteReply(True, "ok", np.zeros(7), tool_pose=plans[-1].waypoints[-1])
+        if request.gripper == [0.0, 0.0] and not any(np.allclose(request.waypoints[1].matrix, T) for T in reachable):
+            raise NotFound("waypoints[1]: the straight tool line to it leaves the arm's reach or collides")
+        plans.append(request)
+        return PlanReply(Trajectory(np.ones(1), np.zeros((1, 7)), np.zeros(1)), {})
+
+    monkeypatch.setattr(demo, "call", scripted)
+    B = _ring(0.06, np.zeros(3))
+    options = [(seen, B), (planned, B)]
+    assert demo.hang(demo.Episode("mug_on_rack", 0), None, np.zeros(7), options, _rise(), _rack(), 1.0) == 1
+    np.testing.assert_allclose(plans[0].waypoints[1].matrix, planned)
+    reachable.clear()
+    executed.clear()
+    with pytest.raises(NotFound, match="straight tool line"):
+        demo.hang(demo.Episode("mug_on_rack", 0), None, np.zeros(7), options, _rise(), _rack(), 1.0)
+    assert executed == []
