@@ -96,7 +96,9 @@ def test_locate_finds_an_object_that_moved_otherwise_than_expected(world, cat_a,
     assert _surface_gap(lift, truth, reference) > 0.008  # what it was told is well off
     assert _surface_gap(reply.motion.matrix, truth, reference) < 0.003  # the clouds' point spacing
     assert reply.fitness > 0.9 and reply.rmse_m < 0.003
-    assert cKDTree(transform_points(truth, reference)).query(reply.cloud)[0].max() < 0.01, "A's points were taken as B's"
+    # every point seen is on B's surface (its base too, which the table hid from the reference)
+    on_B = make_object(cat_b, instance).sdf(transform_points(np.linalg.inv(world.pose("B")), reply.cloud))
+    assert np.abs(on_B).max() < 0.01, "A's points were taken as B's"
 
 
 def test_locate_fails_clearly(world):

@@ -50,7 +50,7 @@ from rndf_protocol.messages import (
 )
 from rndf_protocol.transport import SessionConfig, call, live_services, open_session
 from rndf_sim.objects import SPLITS
-from rndf_sim.pegs import peg_line, threading_shift
+from rndf_sim.pegs import peg_line, squared_on_peg, threading_shift
 from rndf_sim.recording import EpisodeRecording
 from rndf_sim.task_table import relation
 from rndf_sim.world import ROBOT_BASE, TABLE_HEIGHT, WORKSPACE_CENTRE
@@ -186,6 +186,7 @@ def _mirrored_on_peg(T_B: np.ndarray, clouds: dict[str, np.ndarray]) -> np.ndarr
 class Place:
     T_B: np.ndarray  # where B goes
     approach: np.ndarray  # unit direction the straight last stretch comes in from
+    squared: bool = False  # a hang with B's handle hole squared onto its peg (`pegs.squared_on_peg`)
 
 
 def place_options(task: str, solution: Solution, clouds: dict[str, np.ndarray]) -> list[Place]:
@@ -218,8 +219,13 @@ def place_options(task: str, solution: Solution, clouds: dict[str, np.ndarray]) 
 
 
 def _threaded(T_B: np.ndarray, clouds: dict[str, np.ndarray]) -> Place:
-    """T_B moved across the peg B is on so that the straight approach along that peg threads B
-    on (`pegs.threading_shift`); where B is on no peg, T_B and `clear_approach`."""
+    """T_B with B's handle hole squared onto the peg it is by (`pegs.squared_on_peg`), coming in
+    along that peg; for a B with no handle found, T_B moved across the peg B is on so that the
+    straight approach along it threads B on (`pegs.threading_shift`); where B is on no peg, T_B
+    and `clear_approach`."""
+    squared = squared_on_peg(T_B, clouds["A"], clouds["B"])
+    if squared is not None:
+        return Place(*squared, squared=True)
     B_placed = transform_points(T_B, clouds["B"])
     peg = peg_line(clouds["A"], B_placed)
     if peg is None:
@@ -298,6 +304,7 @@ class PickAndPlace:
     T_B: np.ndarray  # where B goes
     G: np.ndarray  # the hand's pose at the grasp
     approach: np.ndarray  # unit direction B comes in from
+    squared: bool = False  # the place's `Place.squared`
 
 
 def plan_pick_and_place(
@@ -319,7 +326,15 @@ def plan_pick_and_place(
             carry_plan = carry_request(pick.trajectory.positions[-1], place, approach, carried, clouds["A"])
             carry = call(session, keys.verb("planner", "plan"), carry_plan, PlanReply, timeout)
             place_plan = place_request(carry.trajectory.positions[-1], place, approach, carried, clouds["A"], hangs)
-            return PickAndPlace(pick, carry, call(session, keys.verb("planner", "plan"), place_plan, PlanReply, timeout), T_B, G, approach)
+            return PickAndPlace(
+                pick,
+                carry,
+                call(session, keys.verb("planner", "plan"), place_plan, PlanReply, timeout),
+                T_B,
+                G,
+                approach,
+                places[k].squared,
+            )
         except RndfError as exc:
             errors.append(f"{stage}: {exc.message}")
     counts = Counter(errors)  # why, over all pairs
@@ -461,15 +476,16 @@ def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, time
         corrected = trusted and shift >= LOCATE_SHIFT_M[0]
         if corrected:
             place = seen_place(T_B, seen.motion.matrix, hand)
-        if trusted and hangs:
+        if trusted and hangs and not plan.squared:
             # B's points as seen now, brought in with the hand, threaded onto the peg directly:
             # the registration is 2-2.6 mm off for a mug tilted to hang, the peg leaves 1.5-8 mm
+            # (a squared hang is not: the hand's view of the handle finds its hole worse than that)
             in_place = transform_points(place @ np.linalg.inv(hand), seen.cloud)
             across, _ = threading_shift(clouds["A"], in_place, plan.approach, APPROACH_M)
             place = place.copy()
             place[:3, 3] += across
             ep.in_hand["threaded_mm"] = round(float(np.linalg.norm(across)) * 1e3, 1)
-        replan = corrected or (trusted and hangs)
+        replan = corrected or (trusted and hangs and not plan.squared)
         if replan:
             held = transform_points(np.linalg.inv(hand) @ seen.motion.matrix, clouds["B"])  # in the hand's frame
     q = at_pre_place.final_positions

@@ -1,18 +1,21 @@
 """A hang's geometry from the clouds: the peg of A that B is placed on, and the shift across it
 that threads B's handle onto it.
 
-The solver's hang is good to about a centimetre, and a mug teleported there hangs (physics
-pushes the peg out of the handle's wall, up to 13 mm deep in the saved rack scenes); a handle
-carried onto the peg along a straight line has 2-4 mm to spare around it (holes >= 18 x 24 mm,
-pegs 8-14 mm thick) and catches on the peg's end instead. So before the straight approach the
-place is moved across the peg to where B's points, swept along the peg, keep the most clearance
-from A's.
+The solver's hang is good to about a centimetre, and a mug teleported there hangs; a handle
+carried onto the peg along a straight line has 2-5 mm to spare around it (holes >= 18 x 24 mm,
+pegs 8-14 mm thick), and a hang tilts the hole 15-40 deg to the peg, so the body's wall beside
+the hole catches on the peg's end. So before the straight approach a mug is turned about its
+hole's centre until the hole faces along the peg, and moved across until that centre is on the
+peg's axis (`squared_on_peg`); released there it swings down into its hang. For a B with no
+handle found, the place is moved across the peg to where B's points, swept along the peg, keep
+the most clearance from A's (`threading_shift`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 PEG_SEARCH_RADII_M = (0.03, 0.022, 0.016)  # smaller balls when a rack's post or a peg root crowds the first
 PEG_ELONGATION = 4.0  # the main axis's variance over the next one's: a peg, not a blob
@@ -96,3 +99,102 @@ def threading_shift(A: np.ndarray, B_placed: np.ndarray, axis: np.ndarray, lengt
     fine = grid(best, 1e-3, 1e-3)
     gaps = clearance(fine)
     return fine[np.argmax(gaps)], float(gaps.max())
+
+
+HOLE_WALL_BAND_M = 0.006  # points this near the circle fitted to the body are its wall
+HOLE_SECTOR_DEG = 5.0  # the body's outline: the farthest reach in sectors this wide
+HOLE_BASELINE_DEG = 45.0  # the body's own outline: the median of the sectors' this far either side
+HOLE_HANDLE_OUT_M = 0.008  # a handle stands this far out of the body's outline, or more
+HOLE_HANDLE_HALF_DEG = 25.0  # and spans at most this either side of its direction
+HOLE_HANDLE_SIDE_M = 0.012  # the handle's side view: points this near the handle's plane
+HOLE_THICKNESS_M = 0.008  # the handle's assumed thickness (6-11 mm), for the first guess of the hole's reach
+HOLE_SLICE_M = 0.003  # the side view's slices through the hole (the cloud's point spacing)
+HOLE_MIN_GAP_M = 0.006  # a gap in a slice narrower than this is not the hole
+
+
+def handle_hole(B: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(centre, axis) of the hole in the handle of a mug standing upright, from its cloud (N, 3).
+    The body's axis is the centre of the circle fitted to the points' horizontal positions
+    (refitted to the points near it); seen from above, the handle is the narrow bump on the
+    body's outline (bodies are warped out of round by up to 15 mm, handles stand out 26-42 mm);
+    the hole's axis is horizontal, across the handle's direction. In the handle's side view the
+    hole is the largest gap: at mid-reach in height, then at that height in reach (on 16
+    procedural mugs as perceived, within 1 mm in reach and 0.5-7 mm in height of the
+    generator's hole centre). None when no handle stands out."""
+    xy = B[:, :2]
+    centre = np.median(xy, 0)
+    radius = float(np.median(np.linalg.norm(xy - centre, axis=1)))
+    for _ in range(6):
+        wall = xy[np.abs(np.linalg.norm(xy - centre, axis=1) - radius) < HOLE_WALL_BAND_M]
+        if len(wall) < 3:
+            return None
+        # x^2 + y^2 = 2 a x + 2 b y + k: a least-squares circle (Kasa)
+        (a, b, k), *_ = np.linalg.lstsq(np.column_stack([2 * wall, np.ones(len(wall))]), (wall**2).sum(1), rcond=None)
+        centre, radius = np.array([a, b]), float(np.sqrt(k + a * a + b * b))
+    rel = xy - centre
+    reach = np.linalg.norm(rel, axis=1)
+    sectors = round(360.0 / HOLE_SECTOR_DEG)
+    sector = (np.floor(np.degrees(np.arctan2(rel[:, 1], rel[:, 0])) % 360.0 / HOLE_SECTOR_DEG).astype(int)) % sectors
+    outline = np.full(sectors, np.nan)
+    for k in np.unique(sector):
+        outline[k] = reach[sector == k].max()
+    half = round(HOLE_BASELINE_DEG / HOLE_SECTOR_DEG)
+    around = (np.arange(sectors)[:, None] + np.arange(-half, half + 1)) % sectors
+    with np.errstate(all="ignore"):
+        baseline = np.nanmedian(outline[around], axis=1)
+    excess = np.nan_to_num(outline - baseline, nan=-1.0)
+    top = int(np.argmax(excess))
+    if excess[top] < HOLE_HANDLE_OUT_M:
+        return None
+    bearing = np.radians((top + 0.5) * HOLE_SECTOR_DEG)
+    off = np.abs((np.arctan2(rel[:, 1], rel[:, 0]) - bearing + np.pi) % (2 * np.pi) - np.pi)
+    handle = (off < np.radians(HOLE_HANDLE_HALF_DEG)) & (reach > baseline[sector] + HOLE_HANDLE_OUT_M)
+    if handle.sum() < 10:
+        return None
+    out = rel[handle].mean(0)
+    out /= np.linalg.norm(out)
+    across = np.array([-out[1], out[0]])
+    body_reach = float(baseline[top])
+    rho, side, z = rel @ out, np.abs(rel @ across), B[:, 2]
+    view = (side < HOLE_HANDLE_SIDE_M) & (rho > body_reach - 0.01)
+    rho_c = 0.5 * (body_reach + np.percentile(reach[handle], 95) - HOLE_THICKNESS_M)
+    z_c = 0.5 * (z[handle].min() + z[handle].max())
+    for _ in range(2):
+        z_c = _widest_gap(z[view & (np.abs(rho - rho_c) < HOLE_SLICE_M)], z_c)
+        rho_c = _widest_gap(rho[view & (np.abs(z - z_c) < HOLE_SLICE_M)], rho_c)
+    return np.array([*(centre + rho_c * out), z_c]), np.array([across[0], across[1], 0.0])
+
+
+def _widest_gap(values: np.ndarray, otherwise: float) -> float:
+    """The middle of the widest gap between sorted `values`, or `otherwise` where none is
+    HOLE_MIN_GAP_M wide."""
+    v = np.sort(values)
+    if len(v) < 2:
+        return otherwise
+    k = int(np.argmax(np.diff(v)))
+    return float(0.5 * (v[k] + v[k + 1])) if v[k + 1] - v[k] >= HOLE_MIN_GAP_M else otherwise
+
+
+def squared_on_peg(T_B: np.ndarray, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(T_B turned and moved so that B's handle hole faces along the peg it is on, its centre on
+    the peg's axis; that axis): the least turn, about the hole's centre, that brings the hole's
+    axis along the peg's, then the move across the peg. `B`: B's cloud standing upright, where
+    T_B takes it from. None when B has no handle found or its hole is by no peg of A."""
+    hole = handle_hole(B)
+    if hole is None:
+        return None
+    centre = T_B[:3, :3] @ hole[0] + T_B[:3, 3]
+    peg = peg_line(A, centre[None])
+    if peg is None:
+        return None
+    point, axis = peg
+    normal = T_B[:3, :3] @ hole[1]
+    normal = normal if normal @ axis >= 0 else -normal  # a hole goes through both ways
+    turn_axis = np.cross(normal, axis)
+    angle = np.arctan2(np.linalg.norm(turn_axis), normal @ axis)
+    turn = np.eye(4)
+    if angle > 1e-9:
+        turn[:3, :3] = Rotation.from_rotvec(turn_axis / np.linalg.norm(turn_axis) * angle).as_matrix()
+    on_axis = point + ((centre - point) @ axis) * axis
+    turn[:3, 3] = on_axis - turn[:3, :3] @ centre
+    return turn @ T_B, axis

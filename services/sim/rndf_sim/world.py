@@ -93,12 +93,16 @@ def visual_file(obj: ObjectInstance) -> Path:
 # bridged into it and a peg through an exactly placed handle met them 3-5 mm deep, so the judge
 # rejected 10 of 40 ideal hangs as interpenetrating (9 of 40 at 400 K; 1 of 40 with these,
 # about 10 s per mesh once, cached). docs/DESIGN.md "Success check".
+EXACT_MARGIN_M = 0.0002
 VHACD = {"resolution": 1_000_000, "concavity": 0.0005, "maxNumVerticesPerCH": 64}
 
 
 def collision_file(obj: ObjectInstance) -> Path:
-    """VHACD decomposition of `obj` as an OBJ of convex parts (cached by geometry digest and the
-    decomposition's settings)."""
+    """`obj`'s convex parts as an OBJ, one object per part: its exact pieces where its category
+    declares them (`ObjectInstance.convex_parts`), else a VHACD decomposition of its mesh (cached
+    by geometry digest and the decomposition's settings)."""
+    if obj.convex_parts is not None:
+        return _cached(obj, "collision_exact", lambda tmp: _write_parts(obj.convex_parts, tmp))
 
     def decompose(tmp: Path) -> None:
         with _quiet_stdout():  # VHACD prints its progress bars to the C stdout
@@ -107,6 +111,16 @@ def collision_file(obj: ObjectInstance) -> Path:
 
     settings = "_".join(f"{value:g}" for value in VHACD.values())
     return _cached(obj, f"collision_{settings}", decompose)
+
+
+def _write_parts(parts: list, path: Path) -> None:
+    lines, first = [], 1
+    for k, part in enumerate(parts):
+        lines.append(f"o part{k}")
+        lines += [f"v {x:.7f} {y:.7f} {z:.7f}" for x, y, z in part.vertices]
+        lines += [f"f {a + first} {b + first} {c + first}" for a, b, c in part.faces]
+        first += len(part.vertices)
+    path.write_text("\n".join(lines) + "\n")
 
 
 class World:
@@ -170,6 +184,10 @@ class World:
             activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING,
             physicsClientId=self.client,
         )
+        if obj.convex_parts is not None:
+            # exact parts collide at their surface: Bullet's default 1 mm margin around each
+            # hull thickened pegs and closed handles' holes by as much again
+            pb.changeDynamics(body, -1, collisionMargin=EXACT_MARGIN_M, physicsClientId=self.client)
         self.objects[role] = body
         self.set_pose(role, T_world_obj)  # PyBullet's base pose is the inertial frame's: set it through ours
         return body

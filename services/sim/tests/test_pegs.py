@@ -222,3 +222,67 @@ def test_a_hang_out_of_reach_as_seen_is_put_on_as_planned(monkeypatch):
     with pytest.raises(NotFound, match="straight tool line"):
         demo.hang(demo.Episode("mug_on_rack", 0), None, np.zeros(7), options, _rise(), _rack(), 1.0)
     assert executed == []
+
+
+def _mug_cloud(instance: int, yaw_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A procedural mug's surface points at 3 mm spacing, standing upright turned by yaw_deg and
+    moved on the table; with its hole's centre and axis as the generator made them."""
+    import trimesh
+    from scipy.spatial.transform import Rotation
+
+    from rndf_sim.objects import make_object
+
+    mug = make_object("mug", instance)
+    points, _ = trimesh.sample.sample_surface_even(mug.mesh, 6000, radius=0.003, seed=instance)
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("z", yaw_deg, degrees=True).as_matrix()
+    T[:3, 3] = [0.5, -0.2, 0.625]
+    centre = transform_points(T, mug.keypoints["handle_centre"][None])[0]
+    axis = T[:3, :3] @ np.cross(mug.axes["up"], mug.axes["handle"])
+    return transform_points(T, np.asarray(points)), centre, axis / np.linalg.norm(axis), T
+
+
+def test_a_mugs_handle_hole_is_found_from_its_cloud():
+    from rndf_sim.pegs import handle_hole
+
+    for instance, yaw in ((1000, 0.0), (1041, 130.0), (1107, -75.0)):
+        cloud, centre, axis, _ = _mug_cloud(instance, yaw)
+        found_centre, found_axis = handle_hole(cloud)
+        assert np.degrees(np.arccos(abs(found_axis @ axis))) < 6.0
+        error = found_centre - centre
+        out = np.cross(axis, [0.0, 0.0, 1.0])  # the handle's direction, horizontal
+        assert abs(error @ out) < 2e-3 and abs(error @ axis) < 3e-3, "in reach and across, as the generator put it"
+        assert abs(error[2]) < 8e-3, "in height: the hole is 2.4 cm tall or more"
+
+
+def test_no_handle_hole_in_a_cloud_without_a_handle():
+    from rndf_sim.pegs import handle_hole
+
+    turn, z = np.meshgrid(np.linspace(0, 2 * np.pi, 60), np.arange(0.0, 0.1, 0.003))
+    cup = np.stack([0.04 * np.cos(turn), 0.04 * np.sin(turn), z], -1).reshape(-1, 3)
+    assert handle_hole(cup) is None
+
+
+def test_a_hang_is_squared_onto_its_peg_through_the_handles_hole():
+    """A mug hung with its hole tilted 30 deg to the peg and its centre 4 mm off the peg's axis:
+    squared, the hole's axis lies along the peg and its centre on the peg's axis, as deep."""
+    from scipy.spatial.transform import Rotation
+
+    from rndf_sim.pegs import squared_on_peg
+
+    cloud, centre, axis, T = _mug_cloud(1041, 40.0)
+    upright = transform_points(np.linalg.inv(T), cloud)  # B's cloud where T_B takes it from
+    centre_up, axis_up = transform_points(np.linalg.inv(T), centre[None])[0], T[:3, :3].T @ axis
+    u, v = _across(_rise())
+    onto_peg, _ = Rotation.align_vectors([_rise()], [axis_up])
+    T_B = np.eye(4)
+    T_B[:3, :3] = (Rotation.from_rotvec(np.radians(30.0) * v) * onto_peg).as_matrix()
+    T_B[:3, 3] = PEG_ROOT + 0.07 * _rise() + 0.004 * u - T_B[:3, :3] @ centre_up
+    squared, peg_axis = squared_on_peg(T_B, _rack(), upright)
+    assert np.degrees(np.arccos(peg_axis @ _rise())) < 2.0
+    hole_axis = squared[:3, :3] @ axis_up
+    assert np.degrees(np.arccos(abs(hole_axis @ _rise()))) < 7.0, "the hole faces along the peg"
+    hole_centre = squared[:3, :3] @ centre_up + squared[:3, 3] - PEG_ROOT
+    along = hole_centre @ _rise()
+    assert np.linalg.norm(hole_centre - along * _rise()) < 3e-3, "the hole's centre on the peg's axis"
+    assert abs(along - 0.07) < 6e-3, "as deep along the peg as the solution hung it"

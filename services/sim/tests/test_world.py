@@ -155,3 +155,44 @@ def test_a_guarded_motion_stops_at_a_contact(world):
     world.reset_robot(HOME, 0.08)
     with pytest.raises(InvalidArgument, match="stop_force_n"):
         core.follow(ExecuteRequest(trajectory, stop_force_n=-1.0))
+
+
+def test_a_mugs_handle_and_a_racks_peg_collide_as_their_meshes_are(world):
+    """Mugs and racks collide through their exact convex pieces: a VHACD decomposition of the
+    whole shrank a handle's hole by about 3 mm a side and, with Bullet's 1 mm margin, thickened a
+    peg by 1.7 mm. Rays along the hole's axis pass where the mesh's do (all but its rim), and a
+    probe's distance to a peg is the mesh's to within 0.3 mm."""
+    import pybullet as pb
+
+    T = np.eye(4)
+    T[:3, 3] = [0.0, 0.0, 1.5]  # above everything else in the world
+    mug = make_object("mug", 1189)
+    world.add_object("A", mug, T, fixed=True)
+    centre = mug.keypoints["handle_centre"]
+    axis = np.cross(mug.axes["up"], mug.axes["handle"])
+    axis /= np.linalg.norm(axis)
+    grid = np.stack(np.meshgrid(np.arange(-0.015, 0.0151, 0.0015), [0.0], np.arange(-0.018, 0.0181, 0.0015)), -1).reshape(-1, 3)
+    starts = centre + grid - 0.06 * axis
+    mesh_free = ~mug.mesh.ray.intersects_any(starts, np.tile(axis, (len(starts), 1)))
+    hits = pb.rayTestBatch(list(starts + T[:3, 3]), list(starts + 0.12 * axis + T[:3, 3]), physicsClientId=world.client)
+    hull_free = np.array([hit[0] == -1 for hit in hits])
+    assert hull_free[mesh_free].mean() > 0.8 and not hull_free[~mesh_free].any()
+
+    rack = make_object("rack", 1005)
+    world.add_object("A", rack, T, fixed=True)
+    probe = pb.createMultiBody(
+        0, pb.createCollisionShape(pb.GEOM_SPHERE, radius=0.001, physicsClientId=world.client), physicsClientId=world.client
+    )
+    mid, peg = rack.keypoints["peg0_mid"], rack.axes["peg0"]
+    out = np.cross(peg, [0.0, 0.0, 1.0])
+    out /= np.linalg.norm(out)
+    try:
+        for gap in (0.006, 0.009):
+            at = mid + gap * out
+            pb.resetBasePositionAndOrientation(probe, list(at + T[:3, 3]), [0, 0, 0, 1], physicsClientId=world.client)
+            closest = pb.getClosestPoints(world.objects["A"], probe, 0.05, physicsClientId=world.client)
+            distance = min(c[8] for c in closest) + 0.001  # to the probe's centre
+            assert abs(distance - rack.sdf(at[None])[0]) < 3e-4
+    finally:
+        pb.removeBody(probe, physicsClientId=world.client)
+        world.remove("A")

@@ -10,6 +10,7 @@ load_mesh_object(path, "mug")           # a user's mesh, repaired and normalised
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -32,6 +33,13 @@ class ObjectInstance:
     mesh: trimesh.Trimesh
     keypoints: dict[str, np.ndarray] = field(default_factory=dict)
     axes: dict[str, np.ndarray] = field(default_factory=dict)  # unit vectors, canonical frame
+    # makes the exact convex pieces (in the canonical frame) of a category that declares them,
+    # on first use; None: collisions come from a VHACD decomposition of the mesh
+    make_convex_parts: Callable[[], list[trimesh.Trimesh]] | None = field(default=None, repr=False, compare=False)
+
+    @cached_property
+    def convex_parts(self) -> list[trimesh.Trimesh] | None:
+        return None if self.make_convex_parts is None else self.make_convex_parts()
 
     @cached_property
     def _scene(self) -> o3d.t.geometry.RaycastingScene:
@@ -85,7 +93,15 @@ def make_object(category: str, instance_id: int) -> ObjectInstance:
     shift = np.array([0.0, 0.0, -mesh.bounds[0, 2]])
     mesh.apply_translation(shift)
     keypoints = {k: v + shift for k, v in keypoints.items()}
-    return ObjectInstance(category, f"{category}_{instance_id}", mesh, keypoints, axes)
+
+    def convex_parts() -> list[trimesh.Trimesh]:
+        # each piece warped as the solid was, then its hull (the warp bends it by a hair)
+        warped = (np.asarray(part.refine_to_length(0.004).warp_batch(warp).to_mesh().vert_properties)[:, :3] for part in solid.convex_parts)
+        return [trimesh.convex.convex_hull(points + shift) for points in warped]
+
+    return ObjectInstance(
+        category, f"{category}_{instance_id}", mesh, keypoints, axes, make_convex_parts=convex_parts if solid.convex_parts else None
+    )
 
 
 from rndf_sim.objects._user_mesh import load_mesh_directory, load_mesh_object  # noqa: E402

@@ -24,6 +24,10 @@ class Solid:
     keypoints: dict[str, np.ndarray] = field(default_factory=dict)
     # directions are stored as (base point, tip point) pairs so the warp moves them correctly
     axes: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    # convex pieces whose union is the solid, for a category whose collisions need its exact shape
+    # (a handle's hole, a peg's thickness: a VHACD decomposition of the whole shrank mugs' holes by
+    # about 3 mm a side and thickened pegs by 0.7 mm); empty: the mesh is decomposed by VHACD
+    convex_parts: list[mf.Manifold] = field(default_factory=list)
 
 
 def _smooth_noise(rng: np.random.Generator, s: np.ndarray, amplitude: float, knots: int = 5) -> np.ndarray:
@@ -80,14 +84,32 @@ def _bezier(p: np.ndarray, n: int) -> np.ndarray:
     return (1 - t) ** 3 * p[0] + 3 * (1 - t) ** 2 * t * p[1] + 3 * (1 - t) * t**2 * p[2] + t**3 * p[3]
 
 
-def _tube(path: np.ndarray, radii: tuple[float, float, float]) -> mf.Manifold:
-    """A swept tube: hulls of consecutive spheroids along the path (elliptical section)."""
+def _tube_links(path: np.ndarray, radii: tuple[float, float, float]) -> list[mf.Manifold]:
+    """A swept tube's convex links: hulls of consecutive spheroids along the path (elliptical section)."""
     blob = mf.Manifold.sphere(1.0, 16).scale(radii)
-    links = [
+    return [
         mf.Manifold.hull(mf.Manifold.batch_boolean([blob.translate(a), blob.translate(b)], mf.OpType.Add))
         for a, b in itertools.pairwise(path)
     ]
-    return mf.Manifold.batch_boolean(links, mf.OpType.Add)
+
+
+def _tube(path: np.ndarray, radii: tuple[float, float, float]) -> mf.Manifold:
+    return mf.Manifold.batch_boolean(_tube_links(path, radii), mf.OpType.Add)
+
+
+# Pieces this small stay convex to a fraction of a millimetre after the warp (it bends a 12 cm peg
+# by up to 5 mm), and the hull of a piece of a curved wall fills it only on its concave side, by
+# the sagitta (under 1 mm for the smallest mug's 3.2 cm radius)
+CONVEX_PIECE_M = 0.015
+
+
+def _cells(solid: mf.Manifold) -> list[mf.Manifold]:
+    """`solid` cut into the non-empty pieces of a grid of CONVEX_PIECE_M cubes."""
+    lo, hi = np.asarray(solid.bounding_box()).reshape(2, 3)
+    cube = mf.Manifold.cube([CONVEX_PIECE_M] * 3)
+    corners = itertools.product(*(np.arange(a, b, CONVEX_PIECE_M) for a, b in zip(lo, hi, strict=True)))
+    pieces = (solid ^ cube.translate(list(corner)) for corner in corners)
+    return [piece for piece in pieces if not piece.is_empty()]
 
 
 def mug(rng: np.random.Generator) -> Solid:
@@ -117,7 +139,8 @@ def mug(rng: np.random.Generator) -> Solid:
         ]
     )
     path = _bezier(ctrl, 14)
-    handle = _tube(path, (thick / 2, width / 2, thick / 2))
+    handle_links = _tube_links(path, (thick / 2, width / 2, thick / 2))
+    handle = mf.Manifold.batch_boolean(handle_links, mf.OpType.Add)
     solid = mf.Manifold.batch_boolean([body, handle], mf.OpType.Add)
     apex = path[np.argmax(path[:, 0])]
     z_mid = 0.5 * (z_top + z_bot)
@@ -132,6 +155,7 @@ def mug(rng: np.random.Generator) -> Solid:
             "cavity_bottom": np.array([0.0, 0.0, floor]),
         },
         axes={"handle": (np.array([0.0, 0.0, z_mid]), hole_centre), "up": (np.zeros(3), np.array([0, 0, height]))},
+        convex_parts=[*_cells(body), *handle_links],
     )
 
 
@@ -195,6 +219,7 @@ def rack(rng: np.random.Generator) -> Solid:
         w = rng.uniform(0.12, 0.17)
         base = mf.Manifold.cube([w, w * rng.uniform(0.8, 1.2), base_h], center=True).translate([0, 0, base_h / 2])
     parts = [base, mf.Manifold.cylinder(post_h, post_r, circular_segments=24)]
+    convex_parts = [piece for part in parts for piece in _cells(part)]
     keypoints: dict[str, np.ndarray] = {"base_centre": np.zeros(3), "post_top": np.array([0, 0, post_h])}
     axes: dict[str, tuple[np.ndarray, np.ndarray]] = {"up": (np.zeros(3), np.array([0, 0, post_h]))}
     n_pegs = int(rng.integers(1, 4))
@@ -207,10 +232,11 @@ def rack(rng: np.random.Generator) -> Solid:
         direction = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
         tip = root + length * direction
         parts.append(_tube(np.linspace(root, tip, 2), (peg_r, peg_r, peg_r)))
+        convex_parts += _tube_links(np.linspace(root, tip, int(np.ceil(length / CONVEX_PIECE_M)) + 1), (peg_r, peg_r, peg_r))
         keypoints[f"peg{k}_tip"] = tip
         keypoints[f"peg{k}_mid"] = root + 0.6 * length * direction
         axes[f"peg{k}"] = (root, tip)
-    return Solid(mf.Manifold.batch_boolean(parts, mf.OpType.Add), keypoints=keypoints, axes=axes)
+    return Solid(mf.Manifold.batch_boolean(parts, mf.OpType.Add), keypoints=keypoints, axes=axes, convex_parts=convex_parts)
 
 
 def container(rng: np.random.Generator) -> Solid:
