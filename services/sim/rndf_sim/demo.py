@@ -48,9 +48,9 @@ from rndf_protocol.messages import (
     SolveRequest,
     transform_points,
 )
+from rndf_protocol.pegs import handle_hole, peg_line, squared_on_peg, threading_shift
 from rndf_protocol.transport import SessionConfig, call, live_services, open_session
 from rndf_sim.objects import SPLITS
-from rndf_sim.pegs import peg_line, squared_on_peg, threading_shift
 from rndf_sim.recording import EpisodeRecording
 from rndf_sim.task_table import relation
 from rndf_sim.world import ROBOT_BASE, TABLE_HEIGHT, WORKSPACE_CENTRE
@@ -223,7 +223,7 @@ def _threaded(T_B: np.ndarray, clouds: dict[str, np.ndarray]) -> Place:
     along that peg; for a B with no handle found, T_B moved across the peg B is on so that the
     straight approach along it threads B on (`pegs.threading_shift`); where B is on no peg, T_B
     and `clear_approach`."""
-    squared = squared_on_peg(T_B, clouds["A"], clouds["B"])
+    squared = squared_on_peg(T_B, clouds["A"], clouds["B"], handle_hole(clouds["B"]))
     if squared is not None:
         return Place(*squared, squared=True)
     B_placed = transform_points(T_B, clouds["B"])
@@ -563,12 +563,15 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording:
 
 
 def summarise(episodes: list[Episode]) -> dict:
-    """Per stage: the fraction of episodes that got through it (of those that reached it)."""
+    """Per stage: the fraction of episodes that got through it (of those that reached it); the
+    failures' reasons, and each missed episode's seed."""
     out: dict = {"episodes": len(episodes), "success_rate": float(np.mean([e.success for e in episodes]))}
     for stage in ("perception", "solve", "grasp", "plan", "pick", "carry", "locate", "place"):
         reached = [st for e in episodes for st in e.stages if st["stage"] == stage]
         out[f"{stage}_ok"] = f"{sum(st['ok'] for st in reached)}/{len(reached)}"
     out["failures"] = sorted({e.reason for e in episodes if not e.success})
+    # which scene failed how, to replay it (`--seed N`)
+    out["misses"] = [{"seed": e.seed, "reason": e.reason[:160]} for e in episodes if not e.success]
     return out
 
 

@@ -1,7 +1,8 @@
 """The simulated world: a table, a Franka Panda with its gripper, objects and 4 RGB-D cameras.
 
-PyBullet in DIRECT mode (no screen). Concave objects collide through a VHACD convex
-decomposition, computed once per geometry and cached on disk (keyed by the mesh's digest). Poses
+PyBullet in DIRECT mode (no screen). Concave objects collide through convex pieces: a procedural
+object's exact ones (`ObjectInstance.convex_parts`), a user's mesh's VHACD decomposition, each
+made once per geometry and cached on disk (keyed by the mesh's digest). Poses
 cross this module's boundary as 4x4 matrices; PyBullet's xyzw quaternions stay inside.
 """
 
@@ -19,7 +20,7 @@ import pybullet_data
 from scipy.spatial.transform import Rotation
 
 from rndf_sim.cameras import CameraIntrinsics, backproject, look_at
-from rndf_sim.objects import ObjectInstance
+from rndf_sim.objects import CONVEX_PARTS_VERSION, ObjectInstance
 
 TABLE_HEIGHT = 0.625  # top of pybullet_data's table/table.urdf
 ARM_JOINTS = list(range(7))
@@ -102,7 +103,7 @@ def collision_file(obj: ObjectInstance) -> Path:
     declares them (`ObjectInstance.convex_parts`), else a VHACD decomposition of its mesh (cached
     by geometry digest and the decomposition's settings)."""
     if obj.convex_parts is not None:
-        return _cached(obj, "collision_exact", lambda tmp: _write_parts(obj.convex_parts, tmp))
+        return _cached(obj, f"collision_exact_v{CONVEX_PARTS_VERSION}", lambda tmp: _write_parts(obj.convex_parts, tmp))
 
     def decompose(tmp: Path) -> None:
         with _quiet_stdout():  # VHACD prints its progress bars to the C stdout

@@ -348,3 +348,23 @@ def test_the_place_follows_where_the_held_object_is_seen(monkeypatch):
     for located in (with_hand, None):  # where it was grasped, or not seen
         executed, plans, ep = _final_place(monkeypatch, located)
         assert plans == [] and executed.times[0] == 4.0 and not ep.in_hand.get("corrected")
+
+
+def test_a_demo_summary_counts_each_stage_and_names_the_missed_scenes():
+    from rndf_sim.demo import Episode, summarise
+
+    episodes = []
+    for seed, (ok, reason, stages) in enumerate(
+        [
+            (True, "ok", [("plan", True), ("place", True)]),
+            (False, "failed: hanging", [("plan", True), ("place", True)]),
+            (False, "NOT_FOUND: no grasp", [("plan", False)]),
+        ]
+    ):
+        ep = Episode("mug_on_rack", seed)
+        ep.success, ep.reason, ep.stages = ok, reason, [{"stage": name, "ok": passed, "seconds": 0.1} for name, passed in stages]
+        episodes.append(ep)
+    out = summarise(episodes)
+    assert out["success_rate"] == pytest.approx(1 / 3)
+    assert out["plan_ok"] == "2/3" and out["place_ok"] == "2/2" and out["pick_ok"] == "0/0"
+    assert out["misses"] == [{"seed": 1, "reason": "failed: hanging"}, {"seed": 2, "reason": "NOT_FOUND: no grasp"}]

@@ -40,6 +40,28 @@ def test_sdf_sign_agrees_with_containment(category):
 
 
 @pytest.mark.parametrize("category", CATEGORIES)
+def test_every_category_collides_through_convex_pieces_that_hug_its_mesh(category):
+    """The pieces cover the solid (points just under its surface lie in some piece) and add
+    only what their hulls fill of a body's inside, a sector's sagitta: up to 7 mm of a thin
+    bowl's 8 sectors, half again its volume; a few % elsewhere, handles' overlapping links
+    aside."""
+    from scipy.spatial import ConvexHull
+
+    obj = make_object(category, 1003)
+    parts = obj.convex_parts
+    assert parts is not None and len(parts) <= 200, "every procedural object has its exact pieces"
+    planes = [ConvexHull(part.vertices).equations for part in parts]
+    points, faces = trimesh.sample.sample_surface(obj.mesh, 1500, seed=0)
+    under = points - 3e-4 * obj.mesh.face_normals[faces]
+    inside = np.zeros(len(under), bool)
+    for eq in planes:
+        inside |= (under @ eq[:, :3].T + eq[:, 3]).max(1) < 1e-6
+    assert inside.mean() > 0.99, f"{(~inside).sum()} points of the solid in no piece"
+    volume = sum(part.volume for part in parts)
+    assert 0.97 * obj.mesh.volume < volume < 1.6 * obj.mesh.volume
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
 def test_same_id_same_object_different_ids_differ(category):
     a, b, c = make_object(category, 11), make_object(category, 11), make_object(category, 12)
     np.testing.assert_array_equal(a.mesh.vertices, b.mesh.vertices)

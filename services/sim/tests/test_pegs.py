@@ -1,9 +1,11 @@
-"""The hang's geometry from clouds: the peg B is on, and the shift that threads B onto it."""
+"""The hang's geometry from clouds (`rndf_protocol.pegs`, tested here on the procedural mugs): the
+peg B is on, the hole in B's handle, the squaring and the shift that thread B onto the peg, and
+the solver's last step that seats its hangs with them."""
 
 import numpy as np
 
 from rndf_protocol.messages import Pose, Solution, transform_points
-from rndf_sim.pegs import THREAD_REACH_M, peg_line, threading_shift
+from rndf_protocol.pegs import THREAD_REACH_M, peg_line, threading_shift
 
 RISE_DEG = 30.0
 PEG_ROOT = np.array([0.0, 0.0, 0.25])
@@ -243,7 +245,7 @@ def _mug_cloud(instance: int, yaw_deg: float) -> tuple[np.ndarray, np.ndarray, n
 
 
 def test_a_mugs_handle_hole_is_found_from_its_cloud():
-    from rndf_sim.pegs import handle_hole
+    from rndf_protocol.pegs import handle_hole
 
     for instance, yaw in ((1000, 0.0), (1041, 130.0), (1107, -75.0)):
         cloud, centre, axis, _ = _mug_cloud(instance, yaw)
@@ -256,19 +258,18 @@ def test_a_mugs_handle_hole_is_found_from_its_cloud():
 
 
 def test_no_handle_hole_in_a_cloud_without_a_handle():
-    from rndf_sim.pegs import handle_hole
+    from rndf_protocol.pegs import handle_hole
 
     turn, z = np.meshgrid(np.linspace(0, 2 * np.pi, 60), np.arange(0.0, 0.1, 0.003))
     cup = np.stack([0.04 * np.cos(turn), 0.04 * np.sin(turn), z], -1).reshape(-1, 3)
     assert handle_hole(cup) is None
 
 
-def test_a_hang_is_squared_onto_its_peg_through_the_handles_hole():
-    """A mug hung with its hole tilted 30 deg to the peg and its centre 4 mm off the peg's axis:
-    squared, the hole's axis lies along the peg and its centre on the peg's axis, as deep."""
+def _tilted_hang(at: float = 0.09) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A mug hung `at` metres along the peg (at 9 cm its body is clear of the post) with its
+    hole tilted 30 deg to the peg and its centre 4 mm off the peg's axis: (T_B, B's upright
+    cloud that T_B moves, the hole's centre and axis in that cloud)."""
     from scipy.spatial.transform import Rotation
-
-    from rndf_sim.pegs import squared_on_peg
 
     cloud, centre, axis, T = _mug_cloud(1041, 40.0)
     upright = transform_points(np.linalg.inv(T), cloud)  # B's cloud where T_B takes it from
@@ -277,12 +278,78 @@ def test_a_hang_is_squared_onto_its_peg_through_the_handles_hole():
     onto_peg, _ = Rotation.align_vectors([_rise()], [axis_up])
     T_B = np.eye(4)
     T_B[:3, :3] = (Rotation.from_rotvec(np.radians(30.0) * v) * onto_peg).as_matrix()
-    T_B[:3, 3] = PEG_ROOT + 0.07 * _rise() + 0.004 * u - T_B[:3, :3] @ centre_up
-    squared, peg_axis = squared_on_peg(T_B, _rack(), upright)
-    assert np.degrees(np.arccos(peg_axis @ _rise())) < 2.0
+    T_B[:3, 3] = PEG_ROOT + at * _rise() + 0.004 * u - T_B[:3, :3] @ centre_up
+    return T_B, upright, centre_up, axis_up
+
+
+def _assert_squared(squared: np.ndarray, centre_up: np.ndarray, axis_up: np.ndarray, depth: float = 0.09) -> None:
     hole_axis = squared[:3, :3] @ axis_up
     assert np.degrees(np.arccos(abs(hole_axis @ _rise()))) < 7.0, "the hole faces along the peg"
     hole_centre = squared[:3, :3] @ centre_up + squared[:3, 3] - PEG_ROOT
     along = hole_centre @ _rise()
     assert np.linalg.norm(hole_centre - along * _rise()) < 3e-3, "the hole's centre on the peg's axis"
-    assert abs(along - 0.07) < 6e-3, "as deep along the peg as the solution hung it"
+    assert abs(along - depth) < 6e-3, "as deep along the peg as the solution hung it"
+
+
+def test_a_hang_is_squared_onto_its_peg_through_the_handles_hole():
+    from rndf_protocol.pegs import handle_hole, squared_on_peg
+
+    T_B, upright, centre_up, axis_up = _tilted_hang()
+    squared, peg_axis = squared_on_peg(T_B, _rack(), upright, handle_hole(upright))
+    assert np.degrees(np.arccos(peg_axis @ _rise())) < 2.0
+    _assert_squared(squared, centre_up, axis_up)
+
+
+def test_a_hang_squared_against_the_post_is_slid_out_along_its_peg_until_clear():
+    """Squared at 5 cm, the mug's body would meet the post: it is slid out along the peg until
+    its points are 4 mm from the post's, its hole still on the peg."""
+    from scipy.spatial import cKDTree
+
+    from rndf_protocol.pegs import SEAT_CLEAR_M, SEAT_TIP_MARGIN_M, handle_hole, squared_on_peg
+
+    T_B, upright, centre_up, _ = _tilted_hang(at=0.05)
+    A = _rack()
+    squared, _ = squared_on_peg(T_B, A, upright, handle_hole(upright))
+    post = A[np.linalg.norm(A[:, :2], axis=1) < 0.011]
+    assert cKDTree(post).query(transform_points(squared, upright))[0].min() >= SEAT_CLEAR_M
+    along = (squared[:3, :3] @ centre_up + squared[:3, 3] - PEG_ROOT) @ _rise()
+    assert 0.05 < along <= 0.12 - SEAT_TIP_MARGIN_M + 1e-6, "slid out, not off the peg"
+
+
+def test_a_handle_hole_is_found_in_a_mug_in_any_pose():
+    """The arbitrary setting: B's cloud tumbled, its body's axis found first."""
+    from scipy.spatial.transform import Rotation
+
+    from rndf_protocol.pegs import handle_hole
+
+    cloud, centre, axis, _ = _mug_cloud(1107, 0.0)
+    for seed in range(3):
+        turn = np.eye(4)
+        turn[:3, :3] = Rotation.random(random_state=seed).as_matrix()
+        found_centre, found_axis = handle_hole(transform_points(turn, cloud))
+        assert np.linalg.norm(found_centre - transform_points(turn, centre[None])[0]) < 6e-3
+        assert np.degrees(np.arccos(abs(found_axis @ (turn[:3, :3] @ axis)))) < 15.0
+
+
+def test_the_solver_squares_a_hang_it_solved_beside_a_peg():
+    """The solver's last step: its localised hang, tilted and off the peg's axis, comes back
+    squared onto the peg; with `seat_hangs` off, as localised."""
+    from rndf_protocol.messages import LocalizeReply
+    from rndf_solver.relational import SolveConfig, solve
+    from rndf_solver.taskfile import CompiledTask
+
+    T_B, upright, centre_up, axis_up = _tilted_hang()
+
+    class Scripted:  # stage A's frame at the origin, so stage B's pose Q gives T_B = Q^-1
+        def localize(self, req):
+            pose = np.eye(4) if req.category == "rack" else np.linalg.inv(T_B)
+            return LocalizeReply(pose[None], np.array([1.0]), "v")
+
+    X = np.zeros((8, 3))
+    task = CompiledTask("hang", {"A": "rack", "B": "mug"}, X, X, np.zeros((8, 4)), np.zeros((8, 4)), "v")
+    clouds = {"A": _rack(), "B": upright}
+    reply = solve(task, clouds, Scripted(), SolveConfig(solutions=1))
+    assert reply.scores["squared_on_peg"] == 1.0
+    _assert_squared(reply.T_B.matrix, centre_up, axis_up)
+    raw = solve(task, clouds, Scripted(), SolveConfig(solutions=1, seat_hangs=False))
+    np.testing.assert_allclose(raw.T_B.matrix, T_B, atol=1e-9)

@@ -11,6 +11,9 @@ from rndf_protocol.config import ServiceConfig
 class SolverConfig(ServiceConfig):
     task_dir: str = "~/.local/share/rndf/tasks"  # taught tasks; searched before the shipped ones
     descriptor_timeout_s: float = 60.0
+    # square a hang's handle hole onto the peg it is by (SolveConfig.seat_hangs); false: the
+    # poses as R-NDF localised and refined them
+    seat_hangs: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -12,6 +12,7 @@ from rndf_solver import __version__
 from rndf_solver.backend import ZenohDescriptor
 from rndf_solver.config import SolverConfig
 from rndf_solver.core import SolverCore
+from rndf_solver.relational import SolveConfig
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -32,7 +33,9 @@ def main(argv: list[str] | None = None) -> None:
 
     runtime.declare_queryable(keys.PLACE_POSE, latest)
 
-    core = SolverCore(ZenohDescriptor(runtime.session, cfg.descriptor_timeout_s), Path(cfg.task_dir), publish)
+    core = SolverCore(
+        ZenohDescriptor(runtime.session, cfg.descriptor_timeout_s), Path(cfg.task_dir), publish, SolveConfig(seat_hangs=cfg.seat_hangs)
+    )
     runtime.serve("solve", SolveRequest, core.solve)
     runtime.serve("teach", TeachRequest, core.teach)
     runtime.serve("tasks", TasksRequest, core.tasks)

@@ -15,7 +15,8 @@ frame F in the world; and localise B's query points, in the task frame, on B's s
 The two stages are independent and run at once. Stage B's best candidates, under each frame,
 are then refined on the energy (and, optionally, a collision term keeping B's points out of A),
 and ranked by it, those close to stage B's best loss first and those that put B through A (by
-A's SDF) after all the others.
+A's SDF) after all the others. A solution that hangs B's handle by a peg of A is, last, squared
+onto that peg (hole along the peg, its centre on the peg's axis; `rndf_protocol.pegs`).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from rndf_protocol.messages import (
     pair_version,
     transform_points,
 )
+from rndf_protocol.pegs import handle_hole, squared_on_peg
 from rndf_solver.backend import DescriptorBackend
 from rndf_solver.taskfile import CompiledTask
 
@@ -85,6 +87,10 @@ class SolveConfig:
     # after all the others: a peg through a mug's wall scores as low an energy as one through its
     # handle (docs/DESIGN.md "Solver")
     max_penetration: float = 0.005
+    # a solution that puts a hole in B's handle by a peg of A is squared onto that peg
+    # (`pegs.squared_on_peg`): solved alone, 15 in 100 racks' pegs went through the mug's wall
+    # (docs/DESIGN.md "Solver"); off: the solutions as localised and refined
+    seat_hangs: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -213,6 +219,8 @@ def solve(
         return reply, time.perf_counter() - start
 
     pending_B = _STAGES.submit(localize_B)
+    # B's handle hole, if it has one, found beside the two stages (0.05-0.1 s of numpy)
+    pending_hole = _STAGES.submit(handle_hole, clouds["B"]) if has_A and cfg.seat_hangs else None
     if has_A:
         start = time.perf_counter()
         stage_A = backend.localize(LocalizeRequest(task.categories["A"], clouds["A"], task.frame_points, task.target_A, seed=cfg.seed))
@@ -258,9 +266,14 @@ def solve(
             scores["penetration"] = float(refined.penetration[order[0]])
         frame_of = frame_of[refined.order[order]] if known else None
         scores["energy"] = float(ranking[0])
+    kept = candidates[: cfg.solutions]
+    if pending_hole is not None and (hole := pending_hole.result()) is not None:
+        seated = [squared_on_peg(T, clouds["A"], clouds["B"], hole) for T in kept]
+        kept = np.stack([T if s is None else s[0] for T, s in zip(kept, seated, strict=True)])
+        scores["squared_on_peg"] = float(seated[0] is not None)
     ranked = [
         Solution(Pose(T), float(score), None if frame_of is None else Pose(frame_of[k]))
-        for k, (T, score) in enumerate(zip(candidates[: cfg.solutions], ranking[: cfg.solutions], strict=True))
+        for k, (T, score) in enumerate(zip(kept, ranking[: cfg.solutions], strict=True))
     ]
     model_version = pair_version(stage_A.model_version, stage_B.model_version) if has_A else stage_B.model_version
     return SolveReply(ranked[0].T_B, ranked, scores, timings, task.version, model_version)

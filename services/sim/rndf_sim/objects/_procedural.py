@@ -101,6 +101,21 @@ def _tube(path: np.ndarray, radii: tuple[float, float, float]) -> mf.Manifold:
 # by up to 5 mm), and the hull of a piece of a curved wall fills it only on its concave side, by
 # the sagitta (under 1 mm for the smallest mug's 3.2 cm radius)
 CONVEX_PIECE_M = 0.015
+# A hollow body (a mug's, a bowl's, a box's) is cut into sectors about its axis and height bands
+# instead: its outside stays exact (a hole's body side, a rim) and its inside is filled by the
+# sagitta, 0.9 mm at 16 sectors for the widest mug. A bowl on a mug's rim touches 16 pieces, not
+# the ~25 grid cells there, and its physics is that much cheaper (docs/DESIGN.md "Objects and
+# clouds"). A solid one (a bottle's) needs no sectors: each band of it is convex but for its
+# profile's curve within the band
+BODY_SECTORS = 16
+BODY_BAND_M = 0.025
+PIECES_VERSION = 5  # names the pieces' collision cache: bump it when the cutting changes
+
+
+def _pieces(solid: mf.Manifold, cutters: list[mf.Manifold]) -> list[mf.Manifold]:
+    """The non-empty pieces of `solid` inside each of `cutters`."""
+    pieces = (solid ^ cutter for cutter in cutters)
+    return [piece for piece in pieces if not piece.is_empty()]
 
 
 def _cells(solid: mf.Manifold) -> list[mf.Manifold]:
@@ -108,8 +123,29 @@ def _cells(solid: mf.Manifold) -> list[mf.Manifold]:
     lo, hi = np.asarray(solid.bounding_box()).reshape(2, 3)
     cube = mf.Manifold.cube([CONVEX_PIECE_M] * 3)
     corners = itertools.product(*(np.arange(a, b, CONVEX_PIECE_M) for a, b in zip(lo, hi, strict=True)))
-    pieces = (solid ^ cube.translate(list(corner)) for corner in corners)
-    return [piece for piece in pieces if not piece.is_empty()]
+    return _pieces(solid, [cube.translate(list(corner)) for corner in corners])
+
+
+def _sectors(body: mf.Manifold, floor: float, sectors: int = BODY_SECTORS, band: float = BODY_BAND_M) -> list[mf.Manifold]:
+    """A body about +z cut into `sectors` wedges (1: whole) and, in each, its floor (z < `floor`:
+    a wedge of floor and wall together would be L-shaped, and its hull would fill the cavity's
+    corner) and bands about `band` tall above it."""
+    lo, hi = np.asarray(body.bounding_box()).reshape(2, 3)
+    reach = 2.0 * float(np.abs([lo[:2], hi[:2]]).max())
+    edges = np.linspace(0.0, 2 * np.pi, sectors + 1)
+    wedges = (
+        [mf.CrossSection.square([2 * reach, 2 * reach], center=True)]
+        if sectors == 1
+        else [
+            mf.CrossSection([[[0.0, 0.0], [reach * np.cos(a), reach * np.sin(a)], [reach * np.cos(b), reach * np.sin(b)]]])
+            for a, b in itertools.pairwise(edges)
+        ]
+    )
+    floor += 5e-4  # cut just over the floor's top face, not through it (a sliver of it spoilt the band's hull)
+    bands = np.concatenate([[lo[2] - 1e-3], np.linspace(floor, hi[2] + 1e-3, max(2, round((hi[2] - floor) / band) + 1))])
+    return _pieces(
+        body, [mf.Manifold.extrude(w, top - bottom).translate([0, 0, bottom]) for w in wedges for bottom, top in itertools.pairwise(bands)]
+    )
 
 
 def mug(rng: np.random.Generator) -> Solid:
@@ -155,7 +191,7 @@ def mug(rng: np.random.Generator) -> Solid:
             "cavity_bottom": np.array([0.0, 0.0, floor]),
         },
         axes={"handle": (np.array([0.0, 0.0, z_mid]), hole_centre), "up": (np.zeros(3), np.array([0, 0, height]))},
-        convex_parts=[*_cells(body), *handle_links],
+        convex_parts=[*_sectors(body, float(z[z >= floor][0])), *handle_links],  # the cavity starts at the first z at or over `floor`
     )
 
 
@@ -173,6 +209,9 @@ def bowl(rng: np.random.Generator) -> Solid:
     solid = _revolve(_hollow_contour(outer, z, wall, floor))
     return Solid(
         solid,
+        # the cavity starts at the first z at or over `floor`; nothing goes into a bowl, so its
+        # inside may be filled by 8 sectors' sagitta (7 mm at most) for fewer pieces
+        convex_parts=_sectors(solid, float(z[z >= floor][0]), sectors=BODY_SECTORS // 2),
         keypoints={
             "rim_point": np.array([outer[-1], 0.0, depth]),
             "rim_centre": np.array([0.0, 0.0, depth]),
@@ -200,6 +239,8 @@ def bottle(rng: np.random.Generator) -> Solid:
     solid = _revolve(contour)
     return Solid(
         solid,
+        # 1.5 cm bands: the hull of a band bridges the profile's curve at the neck (a grasp's place)
+        convex_parts=_sectors(solid, 0.0, sectors=1, band=CONVEX_PIECE_M),
         keypoints={
             "base_centre": np.zeros(3),
             "cap_centre": np.array([0.0, 0.0, height]),
@@ -255,6 +296,9 @@ def container(rng: np.random.Generator) -> Solid:
     solid = outer - cavity.translate([0, 0, wall])
     return Solid(
         solid,
+        # a straight run of wall is convex in any wedge and its walls are upright, so one band of
+        # them (a round corner's inside is filled by up to 7 mm; a bottle stands in the middle)
+        convex_parts=_sectors(solid, wall, band=height),
         keypoints={
             "base_centre": np.zeros(3),
             "floor_centre": np.array([0.0, 0.0, wall]),

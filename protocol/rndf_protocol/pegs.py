@@ -1,7 +1,9 @@
-"""A hang's geometry from the clouds: the peg of A that B is placed on, and the shift across it
-that threads B's handle onto it.
+"""A hang's geometry from the clouds: the peg of A that B is placed on, the hole in B's handle,
+and the move that squares that hole onto the peg (or, without a hole found, threads B onto it).
+Shared: the solver seats its hangs with it, the pick-and-place comes in along the peg it finds.
 
-The solver's hang is good to about a centimetre, and a mug teleported there hangs; a handle
+The solver's hang is good to a centimetre or two: set there as solved, 15 in 100 mugs had the peg
+through their wall (docs/DESIGN.md "Solver"), so the solver squares its hangs too. A handle
 carried onto the peg along a straight line has 2-5 mm to spare around it (holes >= 18 x 24 mm,
 pegs 8-14 mm thick), and a hang tilts the hole 15-40 deg to the peg, so the body's wall beside
 the hole catches on the peg's end. So before the straight approach a mug is turned about its
@@ -112,7 +114,67 @@ HOLE_SLICE_M = 0.003  # the side view's slices through the hole (the cloud's poi
 HOLE_MIN_GAP_M = 0.006  # a gap in a slice narrower than this is not the hole
 
 
+AXIS_DIRECTIONS = 600  # candidate body axes over the sphere (about 8 deg apart), then refined
+AXIS_UPRIGHT_DEG = 10.0  # a body this near vertical stands on a table: upright, not the fit's tilt
+HOLE_MIN_POINTS = 100  # fewer points than this show no handle
+AXIS_FIT_POINTS = 600  # enough for the fit, and 5x quicker than a whole cloud (0.05 s)
+
+
+def body_axis(B: np.ndarray) -> np.ndarray:
+    """Unit axis of a revolved body (a mug's) from its cloud in any pose, base to opening: the
+    direction along which the points lie closest to a circle (the fraction within
+    HOLE_WALL_BAND_M of a circle fitted to their projection), refined on a finer grid around the
+    best; pointing away from the end where the points reach in to the axis (the floor: the
+    opening leaves a ring)."""
+    if len(B) > AXIS_FIT_POINTS:
+        B = B[np.random.default_rng(0).choice(len(B), AXIS_FIT_POINTS, replace=False)]
+    centred = B - B.mean(0)
+
+    def wall_fraction(directions: np.ndarray) -> np.ndarray:  # (D, 3) -> (D,)
+        u = np.cross(directions, np.where(np.abs(directions[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        v = np.cross(directions, u)
+        xy = np.stack([centred @ u.T, centred @ v.T], -1)  # (N, D, 2)
+        design = np.concatenate([2 * xy, np.ones(xy.shape[:2] + (1,))], -1).transpose(1, 0, 2)  # (D, N, 3)
+        target = (xy**2).sum(-1).T  # (D, N)
+        normal = design.transpose(0, 2, 1) @ design + 1e-12 * np.eye(3)  # a degenerate projection stays solvable
+        abk = np.linalg.solve(normal, design.transpose(0, 2, 1) @ target[..., None])[..., 0]
+        radius = np.sqrt(np.maximum(abk[:, 2] + (abk[:, :2] ** 2).sum(1), 0.0))
+        off = np.linalg.norm(xy.transpose(1, 0, 2) - abk[:, None, :2], axis=-1) - radius[:, None]
+        return (np.abs(off) < HOLE_WALL_BAND_M / 2).mean(1)
+
+    k = np.arange(AXIS_DIRECTIONS) + 0.5  # a Fibonacci half-sphere: an axis and its opposite are one
+    z = k / AXIS_DIRECTIONS
+    phi = np.pi * (1 + 5**0.5) * k
+    grid = np.stack([np.sqrt(1 - z**2) * np.cos(phi), np.sqrt(1 - z**2) * np.sin(phi), z], -1)
+    best = grid[np.argmax(wall_fraction(grid))]
+    for spread in (0.07, 0.02):
+        near = best + spread * np.random.default_rng(0).normal(size=(200, 3))
+        near = np.vstack([best, near / np.linalg.norm(near, axis=1, keepdims=True)])
+        best = near[np.argmax(wall_fraction(near))]
+    along = centred @ best
+    radial = np.linalg.norm(centred - along[:, None] * best, axis=1)
+    inner = along[radial < 0.5 * np.median(radial)]
+    if len(inner) and np.median(inner) > np.median(along):
+        best = -best
+    return best
+
+
 def handle_hole(B: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(centre, axis) of the hole in a mug's handle, from its cloud (N, 3) in any pose: the cloud
+    turned upright about its `body_axis` (one within AXIS_UPRIGHT_DEG of vertical is taken as
+    upright), the hole found there (`_upright_handle_hole`) and turned back."""
+    if len(B) < HOLE_MIN_POINTS:
+        return None
+    axis = body_axis(B)
+    if np.degrees(np.arccos(np.clip(axis[2], -1.0, 1.0))) < AXIS_UPRIGHT_DEG:
+        return _upright_handle_hole(B)
+    up, _ = Rotation.align_vectors([[0.0, 0.0, 1.0]], [axis])
+    hole = _upright_handle_hole(up.apply(B))
+    return None if hole is None else (up.inv().apply(hole[0]), up.inv().apply(hole[1]))
+
+
+def _upright_handle_hole(B: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """(centre, axis) of the hole in the handle of a mug standing upright, from its cloud (N, 3).
     The body's axis is the centre of the circle fitted to the points' horizontal positions
     (refitted to the points near it); seen from above, the handle is the narrow bump on the
@@ -175,12 +237,22 @@ def _widest_gap(values: np.ndarray, otherwise: float) -> float:
     return float(0.5 * (v[k] + v[k + 1])) if v[k + 1] - v[k] >= HOLE_MIN_GAP_M else otherwise
 
 
-def squared_on_peg(T_B: np.ndarray, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+SEAT_CLEAR_M = 0.004  # a squared B this far from all of A but the peg does not touch it
+SEAT_SLIDE_STEP_M = 0.005
+SEAT_SLIDE_M = 0.04  # the most a squared B is slid out along its peg to clear the rest of A
+SEAT_TIP_MARGIN_M = 0.012  # and its hole's centre stays this far inside the peg's tip
+
+
+def squared_on_peg(
+    T_B: np.ndarray, A: np.ndarray, B: np.ndarray, hole: tuple[np.ndarray, np.ndarray] | None
+) -> tuple[np.ndarray, np.ndarray] | None:
     """(T_B turned and moved so that B's handle hole faces along the peg it is on, its centre on
     the peg's axis; that axis): the least turn, about the hole's centre, that brings the hole's
-    axis along the peg's, then the move across the peg. `B`: B's cloud standing upright, where
-    T_B takes it from. None when B has no handle found or its hole is by no peg of A."""
-    hole = handle_hole(B)
+    axis along the peg's, then the move across the peg; then, where B's points would meet A's
+    off the peg (a mug's body, square to a peg near its root, against the post), slid out along
+    the peg in SEAT_SLIDE_STEP_M steps until clear (at most SEAT_SLIDE_M, the hole kept on the
+    peg). `B`: B's cloud where T_B takes it from, `hole` its `handle_hole`. None when B has no
+    handle found or its hole is by no peg of A."""
     if hole is None:
         return None
     centre = T_B[:3, :3] @ hole[0] + T_B[:3, 3]
@@ -197,4 +269,17 @@ def squared_on_peg(T_B: np.ndarray, A: np.ndarray, B: np.ndarray) -> tuple[np.nd
         turn[:3, :3] = Rotation.from_rotvec(turn_axis / np.linalg.norm(turn_axis) * angle).as_matrix()
     on_axis = point + ((centre - point) @ axis) * axis
     turn[:3, 3] = on_axis - turn[:3, :3] @ centre
-    return turn @ T_B, axis
+    squared = turn @ T_B
+    offset = A - point
+    along = offset @ axis
+    on_peg = np.linalg.norm(offset - along[:, None] * axis, axis=1) < PEG_REFIT_RADIUS_M
+    if on_peg.all():
+        return squared, axis
+    rest = cKDTree(A[~on_peg])
+    placed = B @ squared[:3, :3].T + squared[:3, 3]
+    room = along[on_peg].max() - SEAT_TIP_MARGIN_M - (on_axis - point) @ axis  # to the tip, for the hole
+    for slide in np.arange(0.0, min(SEAT_SLIDE_M, room) + 1e-9, SEAT_SLIDE_STEP_M):
+        if rest.query(placed + slide * axis, distance_upper_bound=SEAT_CLEAR_M)[0].min() >= SEAT_CLEAR_M:
+            squared[:3, 3] += slide * axis
+            break
+    return squared, axis
