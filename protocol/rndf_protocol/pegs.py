@@ -122,9 +122,8 @@ AXIS_FIT_POINTS = 600  # enough for the fit, and 5x quicker than a whole cloud (
 
 def body_axis(B: np.ndarray) -> np.ndarray:
     """Unit axis of a revolved body (a mug's) from its cloud in any pose, base to opening: the
-    direction along which the points lie closest to a circle (the fraction within
-    HOLE_WALL_BAND_M of a circle fitted to their projection), refined on a finer grid around the
-    best; pointing away from the end where the points reach in to the axis (the floor: the
+    direction along which the most points lie on a circle (within half HOLE_WALL_BAND_M of the
+    circle fitted to their projection), refined twice on random directions around the best; pointing away from the end where the points reach in to the axis (the floor: the
     opening leaves a ring)."""
     if len(B) > AXIS_FIT_POINTS:
         B = B[np.random.default_rng(0).choice(len(B), AXIS_FIT_POINTS, replace=False)]
