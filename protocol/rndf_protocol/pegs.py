@@ -15,6 +15,8 @@ the most clearance from A's (`threading_shift`).
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
@@ -165,11 +167,14 @@ def handle_hole(B: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     upright), the hole found there (`_upright_handle_hole`) and turned back."""
     if len(B) < HOLE_MIN_POINTS:
         return None
-    axis = body_axis(B)
-    if np.degrees(np.arccos(np.clip(axis[2], -1.0, 1.0))) < AXIS_UPRIGHT_DEG:
-        return _upright_handle_hole(B)
-    up, _ = Rotation.align_vectors([[0.0, 0.0, 1.0]], [axis])
-    hole = _upright_handle_hole(up.apply(B))
+    with np.errstate(all="ignore"):  # a flat or a single-point cloud has no circle: no hole, and no warnings
+        axis = body_axis(B)
+        if not np.isfinite(axis).all():
+            return None
+        if np.degrees(np.arccos(np.clip(axis[2], -1.0, 1.0))) < AXIS_UPRIGHT_DEG:
+            return _upright_handle_hole(B)
+        up, _ = Rotation.align_vectors([[0.0, 0.0, 1.0]], [axis])
+        hole = _upright_handle_hole(up.apply(B))
     return None if hole is None else (up.inv().apply(hole[0]), up.inv().apply(hole[1]))
 
 
@@ -201,7 +206,8 @@ def _upright_handle_hole(B: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         outline[k] = reach[sector == k].max()
     half = round(HOLE_BASELINE_DEG / HOLE_SECTOR_DEG)
     around = (np.arange(sectors)[:, None] + np.arange(-half, half + 1)) % sectors
-    with np.errstate(all="ignore"):
+    with warnings.catch_warnings():  # sectors with no point at all are NaN, and say so
+        warnings.simplefilter("ignore", RuntimeWarning)
         baseline = np.nanmedian(outline[around], axis=1)
     excess = np.nan_to_num(outline - baseline, nan=-1.0)
     top = int(np.argmax(excess))

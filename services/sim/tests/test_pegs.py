@@ -2,6 +2,8 @@
 peg B is on, the hole in B's handle, the squaring and the shift that thread B onto the peg, and
 the solver's last step that seats its hangs with them."""
 
+import warnings
+
 import numpy as np
 
 from rndf_protocol.messages import Pose, Solution, transform_points
@@ -263,6 +265,11 @@ def test_no_handle_hole_in_a_cloud_without_a_handle():
     turn, z = np.meshgrid(np.linspace(0, 2 * np.pi, 60), np.arange(0.0, 0.1, 0.003))
     cup = np.stack([0.04 * np.cos(turn), 0.04 * np.sin(turn), z], -1).reshape(-1, 3)
     assert handle_hole(cup) is None
+    flat = np.c_[np.random.default_rng(0).uniform(0, 0.1, (500, 2)), np.zeros(500)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a degenerate cloud is answered, not warned about
+        for cloud in (flat, np.ones((500, 3)), cup[:50]):
+            assert handle_hole(cloud) is None
 
 
 def _tilted_hang(at: float = 0.09) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

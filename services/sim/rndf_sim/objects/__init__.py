@@ -21,10 +21,10 @@ import trimesh
 from rndf_sim.objects import _procedural
 
 CATEGORIES: tuple[str, ...] = ("mug", "bowl", "bottle", "rack", "container")
-# Disjoint instance-id ranges: models train on `train`, evaluation uses `test`, `heldout` is kept
-# for a final check nobody tuned against.
 # the exact pieces' cutting rule, part of their cache key (the mesh's digest does not change with it)
 CONVEX_PARTS_VERSION = _procedural.PIECES_VERSION
+# Disjoint instance-id ranges: models train on `train`, evaluation uses `test`, `heldout` is kept
+# for a final check nobody tuned against.
 SPLITS: dict[str, range] = {"train": range(0, 1000), "test": range(1000, 1200), "heldout": range(1200, 1400)}
 
 
