@@ -21,6 +21,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from rndf_protocol.messages import transform_points
+
 PEG_SEARCH_RADII_M = (0.03, 0.022, 0.016)  # smaller balls when a rack's post or a peg root crowds the first
 PEG_ELONGATION = 4.0  # the main axis's variance over the next one's: a peg, not a blob
 PEG_REFIT_RADIUS_M = 0.008  # peg surface points lie within a peg's radius (<= 7 mm) of its axis
@@ -125,8 +127,9 @@ AXIS_FIT_POINTS = 600  # enough for the fit, and 5x quicker than a whole cloud (
 def body_axis(B: np.ndarray) -> np.ndarray:
     """Unit axis of a revolved body (a mug's) from its cloud in any pose, base to opening: the
     direction along which the most points lie on a circle (within half HOLE_WALL_BAND_M of the
-    circle fitted to their projection), refined twice on random directions around the best; pointing away from the end where the points reach in to the axis (the floor: the
-    opening leaves a ring)."""
+    circle fitted to their projection), refined twice on random directions around the best;
+    pointing away from the end where the points reach in to the axis (the floor: the opening
+    leaves a ring)."""
     if len(B) > AXIS_FIT_POINTS:
         B = B[np.random.default_rng(0).choice(len(B), AXIS_FIT_POINTS, replace=False)]
     centred = B - B.mean(0)
@@ -260,7 +263,7 @@ def squared_on_peg(
     handle found or its hole is by no peg of A."""
     if hole is None:
         return None
-    centre = T_B[:3, :3] @ hole[0] + T_B[:3, 3]
+    centre = transform_points(T_B, hole[0][None])[0]
     peg = peg_line(A, centre[None])
     if peg is None:
         return None
@@ -281,7 +284,7 @@ def squared_on_peg(
     if on_peg.all():
         return squared, axis
     rest = cKDTree(A[~on_peg])
-    placed = B @ squared[:3, :3].T + squared[:3, 3]
+    placed = transform_points(squared, B)
     room = along[on_peg].max() - SEAT_TIP_MARGIN_M - (on_axis - point) @ axis  # to the tip, for the hole
     for slide in np.arange(0.0, min(SEAT_SLIDE_M, room) + 1e-9, SEAT_SLIDE_STEP_M):
         if rest.query(placed + slide * axis, distance_upper_bound=SEAT_CLEAR_M)[0].min() >= SEAT_CLEAR_M:

@@ -212,18 +212,19 @@ def place_options(task: str, solution: Solution, clouds: dict[str, np.ndarray]) 
             options.append(turn @ T_B)
     if rel.hangs_on_peg and (mirrored := _mirrored_on_peg(T_B, clouds)) is not None:
         options.append(mirrored)
+    hole = handle_hole(clouds["B"]) if rel.hangs_on_peg else None  # B's, once for every option
     return [
-        _threaded(T, clouds) if rel.hangs_on_peg else Place(T, clear_approach(clouds["A"], transform_points(T, clouds["B"])))
+        _threaded(T, clouds, hole) if rel.hangs_on_peg else Place(T, clear_approach(clouds["A"], transform_points(T, clouds["B"])))
         for T in options
     ]
 
 
-def _threaded(T_B: np.ndarray, clouds: dict[str, np.ndarray]) -> Place:
+def _threaded(T_B: np.ndarray, clouds: dict[str, np.ndarray], hole: tuple[np.ndarray, np.ndarray] | None) -> Place:
     """T_B with B's handle hole squared onto the peg it is by (`pegs.squared_on_peg`), coming in
     along that peg; for a B with no handle found, T_B moved across the peg B is on so that the
     straight approach along it threads B on (`pegs.threading_shift`); where B is on no peg, T_B
     and `clear_approach`."""
-    squared = squared_on_peg(T_B, clouds["A"], clouds["B"], handle_hole(clouds["B"]))
+    squared = squared_on_peg(T_B, clouds["A"], clouds["B"], hole)
     if squared is not None:
         return Place(*squared, squared=True)
     B_placed = transform_points(T_B, clouds["B"])

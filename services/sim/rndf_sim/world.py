@@ -94,8 +94,8 @@ def visual_file(obj: ObjectInstance) -> Path:
 # bridged into it and a peg through an exactly placed handle met them 3-5 mm deep, so the judge
 # rejected 10 of 40 ideal hangs as interpenetrating (9 of 40 at 400 K; 1 of 40 with these,
 # about 10 s per mesh once, cached). docs/DESIGN.md "Success check".
-EXACT_MARGIN_M = 0.0002
 VHACD = {"resolution": 1_000_000, "concavity": 0.0005, "maxNumVerticesPerCH": 64}
+EXACT_MARGIN_M = 0.0002  # Bullet's collision margin round an object's exact pieces (see `add_object`)
 
 
 def collision_file(obj: ObjectInstance) -> Path:
