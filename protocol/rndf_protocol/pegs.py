@@ -16,6 +16,7 @@ the most clearance from A's (`threading_shift`).
 from __future__ import annotations
 
 import warnings
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -251,16 +252,24 @@ SEAT_SLIDE_M = 0.04  # the most a squared B is slid out along its peg to clear t
 SEAT_TIP_MARGIN_M = 0.012  # and its hole's centre stays this far inside the peg's tip
 
 
+class Seat(NamedTuple):
+    """A hang squared onto its peg (`squared_on_peg`)."""
+
+    T_B: np.ndarray  # (4, 4) B's motion, its handle hole on the peg
+    axis: np.ndarray  # (3,) the peg's axis, pointing away from A's middle
+    clear: bool  # B's points stay SEAT_CLEAR_M from all of A but the peg
+
+
 def squared_on_peg(
     T_B: np.ndarray, A: np.ndarray, B: np.ndarray, hole: tuple[np.ndarray, np.ndarray] | None
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """(T_B turned and moved so that B's handle hole faces along the peg it is on, its centre on
-    the peg's axis; that axis): the least turn, about the hole's centre, that brings the hole's
+) -> Seat | None:
+    """T_B turned and moved so that B's handle hole faces along the peg it is on, its centre on
+    the peg's axis: the least turn, about the hole's centre, that brings the hole's
     axis along the peg's, then the move across the peg; then, where B's points would meet A's
     off the peg (a mug's body, square to a peg near its root, against the post), slid out along
     the peg in SEAT_SLIDE_STEP_M steps until clear (at most SEAT_SLIDE_M, the hole kept on the
-    peg). `B`: B's cloud where T_B takes it from, `hole` its `handle_hole`. None when B has no
-    handle found or its hole is by no peg of A."""
+    peg; `Seat.clear` says whether it came clear). `B`: B's cloud where T_B takes it from, `hole`
+    its `handle_hole`. None when B has no handle found or its hole is by no peg of A."""
     if hole is None:
         return None
     centre = transform_points(T_B, hole[0][None])[0]
@@ -282,12 +291,12 @@ def squared_on_peg(
     along = offset @ axis
     on_peg = np.linalg.norm(offset - along[:, None] * axis, axis=1) < PEG_REFIT_RADIUS_M
     if on_peg.all():
-        return squared, axis
+        return Seat(squared, axis, True)
     rest = cKDTree(A[~on_peg])
     placed = transform_points(squared, B)
     room = along[on_peg].max() - SEAT_TIP_MARGIN_M - (on_axis - point) @ axis  # to the tip, for the hole
     for slide in np.arange(0.0, min(SEAT_SLIDE_M, room) + 1e-9, SEAT_SLIDE_STEP_M):
         if rest.query(placed + slide * axis, distance_upper_bound=SEAT_CLEAR_M)[0].min() >= SEAT_CLEAR_M:
             squared[:3, 3] += slide * axis
-            break
-    return squared, axis
+            return Seat(squared, axis, True)
+    return Seat(squared, axis, False)

@@ -224,9 +224,9 @@ def _threaded(T_B: np.ndarray, clouds: dict[str, np.ndarray], hole: tuple[np.nda
     along that peg; for a B with no handle found, T_B moved across the peg B is on so that the
     straight approach along it threads B on (`pegs.threading_shift`); where B is on no peg, T_B
     and `clear_approach`."""
-    squared = squared_on_peg(T_B, clouds["A"], clouds["B"], hole)
-    if squared is not None:
-        return Place(*squared, squared=True)
+    seat = squared_on_peg(T_B, clouds["A"], clouds["B"], hole)
+    if seat is not None:
+        return Place(seat.T_B, seat.axis, squared=True)
     B_placed = transform_points(T_B, clouds["B"])
     peg = peg_line(clouds["A"], B_placed)
     if peg is None:

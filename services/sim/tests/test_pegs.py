@@ -302,9 +302,10 @@ def test_a_hang_is_squared_onto_its_peg_through_the_handles_hole():
     from rndf_protocol.pegs import handle_hole, squared_on_peg
 
     T_B, upright, centre_up, axis_up = _tilted_hang()
-    squared, peg_axis = squared_on_peg(T_B, _rack(), upright, handle_hole(upright))
-    assert np.degrees(np.arccos(peg_axis @ _rise())) < 2.0
-    _assert_squared(squared, centre_up, axis_up)
+    seat = squared_on_peg(T_B, _rack(), upright, handle_hole(upright))
+    assert np.degrees(np.arccos(seat.axis @ _rise())) < 2.0
+    _assert_squared(seat.T_B, centre_up, axis_up)
+    assert seat.clear, "9 cm out along the peg the body is clear of the post"
 
 
 def test_a_hang_squared_against_the_post_is_slid_out_along_its_peg_until_clear():
@@ -316,11 +317,13 @@ def test_a_hang_squared_against_the_post_is_slid_out_along_its_peg_until_clear()
 
     T_B, upright, centre_up, _ = _tilted_hang(at=0.05)
     A = _rack()
-    squared, _ = squared_on_peg(T_B, A, upright, handle_hole(upright))
+    seat = squared_on_peg(T_B, A, upright, handle_hole(upright))
     post = A[np.linalg.norm(A[:, :2], axis=1) < 0.011]
-    assert cKDTree(post).query(transform_points(squared, upright))[0].min() >= SEAT_CLEAR_M
-    along = (squared[:3, :3] @ centre_up + squared[:3, 3] - PEG_ROOT) @ _rise()
+    assert seat.clear and cKDTree(post).query(transform_points(seat.T_B, upright))[0].min() >= SEAT_CLEAR_M
+    along = (seat.T_B[:3, :3] @ centre_up + seat.T_B[:3, 3] - PEG_ROOT) @ _rise()
     assert 0.05 < along <= 0.12 - SEAT_TIP_MARGIN_M + 1e-6, "slid out, not off the peg"
+    at_root = squared_on_peg(_tilted_hang(at=0.03)[0], A, upright, handle_hole(upright))
+    assert not at_root.clear, "a hang 3 cm from the root does not slide clear of the post in 4 cm"
 
 
 def test_a_handle_hole_is_found_in_a_mug_in_any_pose():
@@ -360,3 +363,34 @@ def test_the_solver_squares_a_hang_it_solved_beside_a_peg():
     _assert_squared(reply.T_B.matrix, centre_up, axis_up)
     raw = solve(task, clouds, Scripted(), SolveConfig(solutions=1, seat_hangs=False))
     np.testing.assert_allclose(raw.T_B.matrix, T_B, atol=1e-9)
+
+
+def test_the_solver_prefers_a_candidate_that_seats_clear_over_a_better_scored_one_that_does_not():
+    """Stage B's best hangs the mug in the air, its next 3 cm from the peg's root (squared, but
+    against the post), its third on the peg clear of the post: the third comes first, then the
+    second, then the first."""
+    from rndf_protocol.messages import LocalizeReply
+    from rndf_solver.relational import SolveConfig, solve
+    from rndf_solver.taskfile import CompiledTask
+
+    T_B, upright, centre_up, axis_up = _tilted_hang()
+    in_air = T_B.copy()
+    in_air[2, 3] += 0.3
+    ranked = [in_air, _tilted_hang(at=0.03)[0], T_B]
+
+    class Scripted:  # stage A's frame at the origin, stage B's poses in `ranked`'s order
+        def localize(self, req):
+            if req.category == "rack":
+                return LocalizeReply(np.eye(4)[None], np.array([1.0]), "v")
+            return LocalizeReply(np.linalg.inv(np.stack(ranked)), np.array([1.0, 1.1, 1.2]), "v")
+
+    X = np.zeros((8, 3))
+    task = CompiledTask("hang", {"A": "rack", "B": "mug"}, X, X, np.zeros((8, 4)), np.zeros((8, 4)), "v")
+    clouds = {"A": _rack(), "B": upright}
+    reply = solve(task, clouds, Scripted(), SolveConfig(solutions=3))
+    assert reply.scores["seat_clear"] == 1.0
+    _assert_squared(reply.T_B.matrix, centre_up, axis_up)
+    assert [s.score for s in reply.solutions] == [1.2, 1.1, 1.0]
+    np.testing.assert_allclose(reply.solutions[2].T_B.matrix, in_air, atol=1e-9)
+    raw = solve(task, clouds, Scripted(), SolveConfig(solutions=3, seat_hangs=False))
+    np.testing.assert_allclose(raw.T_B.matrix, in_air, atol=1e-9)

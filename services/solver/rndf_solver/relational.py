@@ -15,8 +15,9 @@ frame F in the world; and localise B's query points, in the task frame, on B's s
 The two stages are independent and run at once. Stage B's best candidates, under each frame,
 are then refined on the energy (and, optionally, a collision term keeping B's points out of A),
 and ranked by it, those close to stage B's best loss first and those that put B through A (by
-A's SDF) after all the others. A solution that hangs B's handle by a peg of A is, last, squared
-onto that peg (hole along the peg, its centre on the peg's axis; `rndf_protocol.pegs`).
+A's SDF) after all the others. Last, every candidate that hangs B's handle by a peg of A is squared
+onto that peg (hole along the peg, its centre on the peg's axis; `rndf_protocol.pegs`), and those
+squared clear of the rest of A, then those squared at all, are ranked first.
 """
 
 from __future__ import annotations
@@ -240,6 +241,7 @@ def solve(
     ranking = np.tile(stage_B.losses[:n], len(frames))
     frame_of = np.repeat(np.stack(frames), n, axis=0)
     close = np.tile(stage_B.losses[:n] <= stage_B.losses[0] * (1 + cfg.refine_within), len(frames))
+    penetration = None
     if refine:
         start = time.perf_counter()
         energy = task.energy if len(task.energy) else None
@@ -262,15 +264,26 @@ def solve(
         through = refined.penetration > cfg.max_penetration if measured else np.zeros(len(refined.poses), bool)
         order = np.lexsort((refined.energies, far, through))
         candidates, ranking = refined.poses[order], refined.energies[order]
-        if measured:
-            scores["penetration"] = float(refined.penetration[order[0]])
+        penetration = refined.penetration[order] if measured else None
         frame_of = frame_of[refined.order[order]] if known else None
-        scores["energy"] = float(ranking[0])
-    kept = candidates[: cfg.solutions]
     if pending_hole is not None and (hole := pending_hole.result()) is not None:
-        seated = [squared_on_peg(T, clouds["A"], clouds["B"], hole) for T in kept]
-        kept = np.stack([T if s is None else s[0] for T, s in zip(kept, seated, strict=True)])
-        scores["squared_on_peg"] = float(seated[0] is not None)
+        # every candidate is squared; those that seat clear of the rest of A go first, then those
+        # that seat at all (by energy, 1 in 8 of a rack's candidates is 40 mm off every peg where
+        # one a few % higher seats: docs/DESIGN.md "Solver")
+        seats = [squared_on_peg(T, clouds["A"], clouds["B"], hole) for T in candidates]
+        seat_rank = np.array([2 if s is None else 0 if s.clear else 1 for s in seats])
+        first = np.argsort(seat_rank, kind="stable")
+        candidates = np.stack([T if s is None else s.T_B for T, s in zip(candidates, seats, strict=True)])[first]
+        ranking = ranking[first]
+        penetration = penetration[first] if penetration is not None else None
+        frame_of = frame_of[first] if frame_of is not None else None
+        scores["squared_on_peg"] = float(seat_rank[first[0]] < 2)
+        scores["seat_clear"] = float(seat_rank[first[0]] == 0)
+    if refine:
+        scores["energy"] = float(ranking[0])
+        if penetration is not None:
+            scores["penetration"] = float(penetration[0])
+    kept = candidates[: cfg.solutions]
     ranked = [
         Solution(Pose(T), float(score), None if frame_of is None else Pose(frame_of[k]))
         for k, (T, score) in enumerate(zip(kept, ranking[: cfg.solutions], strict=True))
