@@ -3,6 +3,7 @@ peg B is on, the hole in B's handle, the squaring and the shift that thread B on
 the solver's last step that seats its hangs with them."""
 
 import warnings
+from dataclasses import replace
 
 import numpy as np
 
@@ -356,13 +357,33 @@ def test_the_solver_squares_a_hang_it_solved_beside_a_peg():
             return LocalizeReply(pose[None], np.array([1.0]), "v")
 
     X = np.zeros((8, 3))
-    task = CompiledTask("hang", {"A": "rack", "B": "mug"}, X, X, np.zeros((8, 4)), np.zeros((8, 4)), "v")
+    task = CompiledTask("hang", {"A": "rack", "B": "mug"}, X, X, np.zeros((8, 4)), np.zeros((8, 4)), "v", hangs=True)
     clouds = {"A": _rack(), "B": upright}
     reply = solve(task, clouds, Scripted(), SolveConfig(solutions=1))
     assert reply.scores["squared_on_peg"] == 1.0
     _assert_squared(reply.T_B.matrix, centre_up, axis_up)
     raw = solve(task, clouds, Scripted(), SolveConfig(solutions=1, seat_hangs=False))
     np.testing.assert_allclose(raw.T_B.matrix, T_B, atol=1e-9)
+    resting = solve(replace(task, hangs=False), clouds, Scripted(), SolveConfig(solutions=1))
+    assert "squared_on_peg" not in resting.scores, "a task whose demos do not hang B is not seated"
+    np.testing.assert_allclose(resting.T_B.matrix, T_B, atol=1e-9)
+
+
+def test_a_task_hangs_when_most_of_its_demos_hang_B_by_its_handle_on_a_peg():
+    from rndf_protocol.messages import Demo
+    from rndf_solver.relational import hangs_in_demos
+
+    T_B, upright, _, _ = _tilted_hang()
+    hung = Demo(_rack(), upright, Pose(T_B))
+    turn, z = np.meshgrid(np.linspace(0, 2 * np.pi, 60), np.arange(0.0, 0.1, 0.003))
+    cup = np.stack([0.04 * np.cos(turn), 0.04 * np.sin(turn), z], -1).reshape(-1, 3)  # no handle
+    on_post = np.eye(4)
+    on_post[:3, 3] = [0.0, 0.0, 0.3]
+    assert hangs_in_demos([hung, hung, Demo(_rack(), cup, Pose(on_post))])
+    assert not hangs_in_demos([hung, Demo(_rack(), cup, Pose(on_post))])
+    far = T_B.copy()
+    far[2, 3] += 0.3  # the mug in the air, by no peg
+    assert not hangs_in_demos([Demo(_rack(), upright, Pose(far))])
 
 
 def test_the_solver_prefers_a_candidate_that_seats_clear_over_a_better_scored_one_that_does_not():
@@ -385,7 +406,7 @@ def test_the_solver_prefers_a_candidate_that_seats_clear_over_a_better_scored_on
             return LocalizeReply(np.linalg.inv(np.stack(ranked)), np.array([1.0, 1.1, 1.2]), "v")
 
     X = np.zeros((8, 3))
-    task = CompiledTask("hang", {"A": "rack", "B": "mug"}, X, X, np.zeros((8, 4)), np.zeros((8, 4)), "v")
+    task = CompiledTask("hang", {"A": "rack", "B": "mug"}, X, X, np.zeros((8, 4)), np.zeros((8, 4)), "v", hangs=True)
     clouds = {"A": _rack(), "B": upright}
     reply = solve(task, clouds, Scripted(), SolveConfig(solutions=3))
     assert reply.scores["seat_clear"] == 1.0

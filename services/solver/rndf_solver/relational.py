@@ -17,7 +17,8 @@ are then refined on the energy (and, optionally, a collision term keeping B's po
 and ranked by it, those close to stage B's best loss first and those that put B through A (by
 A's SDF) after all the others. Last, every candidate that hangs B's handle by a peg of A is squared
 onto that peg (hole along the peg, its centre on the peg's axis; `rndf_protocol.pegs`), and those
-squared clear of the rest of A, then those squared at all, are ranked first.
+squared clear of the rest of A, then those squared at all, are ranked first: for a task whose
+demos hang B that way (`CompiledTask.hangs`, found when taught).
 """
 
 from __future__ import annotations
@@ -88,9 +89,10 @@ class SolveConfig:
     # after all the others: a peg through a mug's wall scores as low an energy as one through its
     # handle (docs/DESIGN.md "Solver")
     max_penetration: float = 0.005
-    # a solution that puts a hole in B's handle by a peg of A is squared onto that peg
-    # (`pegs.squared_on_peg`): solved alone, 15 in 100 racks' pegs went through the mug's wall
-    # (docs/DESIGN.md "Solver"); off: the solutions as localised and refined
+    # for a task that hangs B (`CompiledTask.hangs`), a solution that puts a hole in B's handle
+    # by a peg of A is squared onto that peg (`pegs.squared_on_peg`): solved alone, 15 in 100
+    # racks' pegs went through the mug's wall (docs/DESIGN.md "Solver"); off: the solutions as
+    # localised and refined
     seat_hangs: bool = True
     seed: int = 0
 
@@ -145,6 +147,16 @@ def teach_frame(name: str, category: str, demos: list[Demo], backend: Descriptor
     return CompiledTask(name, {"B": category}, X, np.zeros((0, 3)), empty, target_B, described[0][1], time.time(), len(demos))
 
 
+def hangs_in_demos(demos: list[Demo]) -> bool:
+    """Whether B hangs by its handle's hole on a peg of A in most demos (`pegs.squared_on_peg`
+    finds both): 10/10 of the shipped mug-on-rack demos, 0/10 of the bowls' and bottles'."""
+    hung = 0
+    for d in demos:
+        hole = handle_hole(d.cloud_B)
+        hung += hole is not None and squared_on_peg(d.T_B.matrix, d.cloud_A, d.cloud_B, hole) is not None
+    return 2 * hung > len(demos)
+
+
 def teach(
     name: str, categories: dict[str, str], demos: list[Demo], backend: DescriptorBackend, cfg: TeachConfig = TeachConfig()
 ) -> CompiledTask:
@@ -187,6 +199,7 @@ def teach(
     task = CompiledTask(
         name, dict(categories), X, X_A, target_A, target_B, pair_version(version_A, described_B[0][1]), time.time(), len(demos)
     )
+    task.hangs = hangs_in_demos(demos)
     if cfg.energy:
         fitted = backend.train_energy(EnergyTrainRequest(cat_A, cat_B, demos, cfg.energy_steps, cfg.seed))
         task.energy, task.energy_hidden, task.energy_figures = fitted.parameters, fitted.hidden, fitted.figures
@@ -220,8 +233,8 @@ def solve(
         return reply, time.perf_counter() - start
 
     pending_B = _STAGES.submit(localize_B)
-    # B's handle hole, if it has one, found beside the two stages (0.05-0.1 s of numpy)
-    pending_hole = _STAGES.submit(handle_hole, clouds["B"]) if has_A and cfg.seat_hangs else None
+    # for a hang, B's handle hole found beside the two stages (0.05-0.1 s of numpy)
+    pending_hole = _STAGES.submit(handle_hole, clouds["B"]) if has_A and task.hangs and cfg.seat_hangs else None
     if has_A:
         start = time.perf_counter()
         stage_A = backend.localize(LocalizeRequest(task.categories["A"], clouds["A"], task.frame_points, task.target_A, seed=cfg.seed))

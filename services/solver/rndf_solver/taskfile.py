@@ -38,6 +38,9 @@ class CompiledTask:
     energy: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))  # flattened EBM; empty: none
     energy_hidden: int = 0
     energy_figures: dict[str, float] = field(default_factory=dict)
+    # B hangs by its handle's hole on a peg of A in most demos: the solver seats its solutions
+    # (`rndf_protocol.pegs`), and only then looks for the hole (0.15 s of a bowl's solve otherwise)
+    hangs: bool = False
 
     @property
     def version(self) -> str:
@@ -48,7 +51,8 @@ class CompiledTask:
         h = hashlib.sha256()
         for arr in (self.query_points, self.frame_points, self.target_A, self.target_B, self.energy):
             h.update(np.ascontiguousarray(arr, np.float32).tobytes())
-        h.update(json.dumps([self.name, self.categories, self.model_version, self.energy_hidden]).encode())
+        meta = [self.name, self.categories, self.model_version, self.energy_hidden]
+        h.update(json.dumps(meta + ["hangs"] if self.hangs else meta).encode())  # a task taught before the flag keeps its sum
         return h.hexdigest()
 
 
@@ -63,6 +67,7 @@ def save_task(task: CompiledTask, directory: Path) -> Path:
         "demos": task.demos,
         "energy_hidden": task.energy_hidden,
         "energy_figures": task.energy_figures,
+        "hangs": task.hangs,
         "sha256": task.checksum,
     }
     buf = io.BytesIO()
@@ -99,6 +104,7 @@ def load_task(path: Path) -> CompiledTask:
                 d["energy"],
                 header["energy_hidden"],
                 header["energy_figures"],
+                bool(header.get("hangs", False)),
             )
     except (OSError, KeyError, ValueError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
         raise InvalidArgument(f"task file {path} is corrupted or not a task ({type(exc).__name__}); re-teach it") from None
