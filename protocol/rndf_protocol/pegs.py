@@ -260,9 +260,7 @@ class Seat(NamedTuple):
     clear: bool  # B's points stay SEAT_CLEAR_M from all of A but the peg
 
 
-def squared_on_peg(
-    T_B: np.ndarray, A: np.ndarray, B: np.ndarray, hole: tuple[np.ndarray, np.ndarray] | None
-) -> Seat | None:
+def squared_on_peg(T_B: np.ndarray, A: np.ndarray, B: np.ndarray, hole: tuple[np.ndarray, np.ndarray] | None) -> Seat | None:
     """T_B turned and moved so that B's handle hole faces along the peg it is on, its centre on
     the peg's axis: the least turn, about the hole's centre, that brings the hole's
     axis along the peg's, then the move across the peg; then, where B's points would meet A's
