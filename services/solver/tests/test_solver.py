@@ -107,6 +107,25 @@ def test_the_registry_keeps_a_task_until_its_file_is_replaced(taught, tmp_path):
     assert again is not first and again.demos == 7
 
 
+def test_a_task_says_whether_it_hangs_and_keeps_it_on_disk(taught, tmp_path):
+    """Taught from bowl-on-mug demos, a task does not hang; the flag survives a save and a load;
+    a task file from before the flag (the shipped bowl on mug) still passes its checksum, and
+    does not hang; the shipped mug on rack does."""
+    from dataclasses import replace
+
+    from rndf_solver.core import SHIPPED_TASKS
+
+    assert not load_task(SHIPPED_TASKS / "bowl_on_mug.npz").hangs
+    assert load_task(SHIPPED_TASKS / "mug_on_rack.npz").hangs
+    core, _ = taught
+    resting = core.registry.get("bowl_small")
+    assert not resting.hangs
+    hanging = replace(resting, hangs=True)
+    assert hanging.checksum != resting.checksum
+    assert load_task(save_task(hanging, tmp_path)).hangs
+    assert not load_task(save_task(resting, tmp_path)).hangs
+
+
 def test_sequence_stands_the_mug_up_then_puts_the_bowl_on_it(taught):
     """A relation to a fixed frame (the mug upright on the table at a spot), then bowl on mug on
     the mug as the first step left it: transforms composed from the initial clouds."""
