@@ -15,10 +15,10 @@ frame F in the world; and localise B's query points, in the task frame, on B's s
 The two stages are independent and run at once. Stage B's best candidates, under each frame,
 are then refined on the energy (and, optionally, a collision term keeping B's points out of A),
 and ranked by it, those close to stage B's best loss first and those that put B through A (by
-A's SDF) after all the others. Last, every candidate that hangs B's handle by a peg of A is squared
-onto that peg (hole along the peg, its centre on the peg's axis; `rndf_protocol.pegs`), and those
-squared clear of the rest of A, then those squared at all, are ranked first: for a task whose
-demos hang B that way (`CompiledTask.hangs`, found when taught).
+A's SDF) after all the others. Last, for a task whose demos hang B by its handle on a peg of A
+(`CompiledTask.hangs`, found when taught), every candidate that puts the handle's hole by a peg
+is squared onto it (hole along the peg, its centre on the peg's axis; `rndf_protocol.pegs`), and
+those squared clear of the rest of A, then those squared at all, are ranked first.
 """
 
 from __future__ import annotations
@@ -281,8 +281,8 @@ def solve(
         frame_of = frame_of[refined.order[order]] if known else None
     if pending_hole is not None and (hole := pending_hole.result()) is not None:
         # every candidate is squared; those that seat clear of the rest of A go first, then those
-        # that seat at all (by energy, 1 in 8 of a rack's candidates is 40 mm off every peg where
-        # one a few % higher seats: docs/DESIGN.md "Solver")
+        # that seat at all: by energy alone, 6 in 100 upright racks' best was 22-62 mm off every
+        # peg where one within 2 % of its energy seated (docs/DESIGN.md "Solver")
         seats = [squared_on_peg(T, clouds["A"], clouds["B"], hole) for T in candidates]
         seat_rank = np.array([2 if s is None else 0 if s.clear else 1 for s in seats])
         first = np.argsort(seat_rank, kind="stable")
