@@ -3,7 +3,6 @@ peg B is on, the hole in B's handle, the squaring and the shift that thread B on
 the solver's last step that seats its hangs with them."""
 
 import warnings
-from dataclasses import replace
 
 import numpy as np
 
@@ -260,11 +259,16 @@ def test_a_mugs_handle_hole_is_found_from_its_cloud():
         assert abs(error[2]) < 8e-3, "in height: the hole is 2.4 cm tall or more"
 
 
+def _cup() -> np.ndarray:
+    """A cup's wall with no handle: (N, 3) points."""
+    turn, z = np.meshgrid(np.linspace(0, 2 * np.pi, 60), np.arange(0.0, 0.1, 0.003))
+    return np.stack([0.04 * np.cos(turn), 0.04 * np.sin(turn), z], -1).reshape(-1, 3)
+
+
 def test_no_handle_hole_in_a_cloud_without_a_handle():
     from rndf_protocol.pegs import handle_hole
 
-    turn, z = np.meshgrid(np.linspace(0, 2 * np.pi, 60), np.arange(0.0, 0.1, 0.003))
-    cup = np.stack([0.04 * np.cos(turn), 0.04 * np.sin(turn), z], -1).reshape(-1, 3)
+    cup = _cup()
     assert handle_hole(cup) is None
     flat = np.c_[np.random.default_rng(0).uniform(0, 0.1, (500, 2)), np.zeros(500)]
     with warnings.catch_warnings():
@@ -342,29 +346,38 @@ def test_a_handle_hole_is_found_in_a_mug_in_any_pose():
         assert np.degrees(np.arccos(abs(found_axis @ (turn[:3, :3] @ axis)))) < 15.0
 
 
-def test_the_solver_squares_a_hang_it_solved_beside_a_peg():
-    """The solver's last step: its localised hang, tilted and off the peg's axis, comes back
-    squared onto the peg; with `seat_hangs` off, as localised."""
+def _solve_scripted_hang(stage_B: list[np.ndarray], upright: np.ndarray, cfg, hangs: bool = True):
+    """The solver on a hang task (rack A, mug B) whose stage A puts the task frame at the origin
+    and whose stage B returns the poses Q = T_B^-1 for `stage_B`'s T_Bs, best first; B's cloud
+    `upright`, A the test rack."""
     from rndf_protocol.messages import LocalizeReply
-    from rndf_solver.relational import SolveConfig, solve
+    from rndf_solver.relational import solve
     from rndf_solver.taskfile import CompiledTask
 
-    T_B, upright, centre_up, axis_up = _tilted_hang()
-
-    class Scripted:  # stage A's frame at the origin, so stage B's pose Q gives T_B = Q^-1
+    class Scripted:
         def localize(self, req):
-            pose = np.eye(4) if req.category == "rack" else np.linalg.inv(T_B)
-            return LocalizeReply(pose[None], np.array([1.0]), "v")
+            if req.category == "rack":
+                return LocalizeReply(np.eye(4)[None], np.array([1.0]), "v")
+            return LocalizeReply(np.linalg.inv(np.stack(stage_B)), 1.0 + 0.1 * np.arange(len(stage_B)), "v")
 
     X = np.zeros((8, 3))
-    task = CompiledTask("hang", {"A": "rack", "B": "mug"}, X, X, np.zeros((8, 4)), np.zeros((8, 4)), "v", hangs=True)
-    clouds = {"A": _rack(), "B": upright}
-    reply = solve(task, clouds, Scripted(), SolveConfig(solutions=1))
+    task = CompiledTask("hang", {"A": "rack", "B": "mug"}, X, X, np.zeros((8, 4)), np.zeros((8, 4)), "v", hangs=hangs)
+    return solve(task, {"A": _rack(), "B": upright}, Scripted(), cfg)
+
+
+def test_the_solver_squares_a_hang_it_solved_beside_a_peg():
+    """The solver's last step: its localised hang, tilted and off the peg's axis, comes back
+    squared onto the peg; with `seat_hangs` off, as localised; for a task that does not hang, as
+    localised."""
+    from rndf_solver.relational import SolveConfig
+
+    T_B, upright, centre_up, axis_up = _tilted_hang()
+    reply = _solve_scripted_hang([T_B], upright, SolveConfig(solutions=1))
     assert reply.scores["squared_on_peg"] == 1.0
     _assert_squared(reply.T_B.matrix, centre_up, axis_up)
-    raw = solve(task, clouds, Scripted(), SolveConfig(solutions=1, seat_hangs=False))
+    raw = _solve_scripted_hang([T_B], upright, SolveConfig(solutions=1, seat_hangs=False))
     np.testing.assert_allclose(raw.T_B.matrix, T_B, atol=1e-9)
-    resting = solve(replace(task, hangs=False), clouds, Scripted(), SolveConfig(solutions=1))
+    resting = _solve_scripted_hang([T_B], upright, SolveConfig(solutions=1), hangs=False)
     assert "squared_on_peg" not in resting.scores, "a task whose demos do not hang B is not seated"
     np.testing.assert_allclose(resting.T_B.matrix, T_B, atol=1e-9)
 
@@ -375,8 +388,7 @@ def test_a_task_hangs_when_most_of_its_demos_hang_B_by_its_handle_on_a_peg():
 
     T_B, upright, _, _ = _tilted_hang()
     hung = Demo(_rack(), upright, Pose(T_B))
-    turn, z = np.meshgrid(np.linspace(0, 2 * np.pi, 60), np.arange(0.0, 0.1, 0.003))
-    cup = np.stack([0.04 * np.cos(turn), 0.04 * np.sin(turn), z], -1).reshape(-1, 3)  # no handle
+    cup = _cup()
     on_post = np.eye(4)
     on_post[:3, 3] = [0.0, 0.0, 0.3]
     assert hangs_in_demos([hung, hung, Demo(_rack(), cup, Pose(on_post))])
@@ -390,28 +402,16 @@ def test_the_solver_prefers_a_candidate_that_seats_clear_over_a_better_scored_on
     """Stage B's best hangs the mug in the air, its next 3 cm from the peg's root (squared, but
     against the post), its third on the peg clear of the post: the third comes first, then the
     second, then the first."""
-    from rndf_protocol.messages import LocalizeReply
-    from rndf_solver.relational import SolveConfig, solve
-    from rndf_solver.taskfile import CompiledTask
+    from rndf_solver.relational import SolveConfig
 
     T_B, upright, centre_up, axis_up = _tilted_hang()
     in_air = T_B.copy()
     in_air[2, 3] += 0.3
     ranked = [in_air, _tilted_hang(at=0.03)[0], T_B]
-
-    class Scripted:  # stage A's frame at the origin, stage B's poses in `ranked`'s order
-        def localize(self, req):
-            if req.category == "rack":
-                return LocalizeReply(np.eye(4)[None], np.array([1.0]), "v")
-            return LocalizeReply(np.linalg.inv(np.stack(ranked)), np.array([1.0, 1.1, 1.2]), "v")
-
-    X = np.zeros((8, 3))
-    task = CompiledTask("hang", {"A": "rack", "B": "mug"}, X, X, np.zeros((8, 4)), np.zeros((8, 4)), "v", hangs=True)
-    clouds = {"A": _rack(), "B": upright}
-    reply = solve(task, clouds, Scripted(), SolveConfig(solutions=3))
+    reply = _solve_scripted_hang(ranked, upright, SolveConfig(solutions=3))
     assert reply.scores["seat_clear"] == 1.0
     _assert_squared(reply.T_B.matrix, centre_up, axis_up)
     assert [s.score for s in reply.solutions] == [1.2, 1.1, 1.0]
     np.testing.assert_allclose(reply.solutions[2].T_B.matrix, in_air, atol=1e-9)
-    raw = solve(task, clouds, Scripted(), SolveConfig(solutions=3, seat_hangs=False))
+    raw = _solve_scripted_hang(ranked, upright, SolveConfig(solutions=3, seat_hangs=False))
     np.testing.assert_allclose(raw.T_B.matrix, in_air, atol=1e-9)
