@@ -47,9 +47,13 @@ def load_weights(path: Path, device: str | torch.device = "cpu") -> tuple[NDF, d
 
 
 def load_category_models(weights: str | Path = "", device: str | torch.device = "cpu") -> dict[str, tuple[NDF, str]]:
-    """category -> (model, version) from one weights file, or from every shipped file (a shared
-    model lists several categories in its metadata; the first file naming a category wins)."""
-    files = [Path(weights)] if weights else sorted(WEIGHTS_DIR.glob("*.safetensors"))
+    """category -> (model, version) from one weights file, from every file in a directory, or
+    from every shipped file (a shared model lists several categories in its metadata; the first
+    file by name that names a category wins)."""
+    source = Path(weights) if weights else WEIGHTS_DIR
+    files = sorted(source.glob("*.safetensors")) if source.is_dir() else [source]
+    if weights and not files:
+        raise FileNotFoundError(f"no NDF weights (*.safetensors) in {source}")
     models: dict[str, tuple[NDF, str]] = {}
     for f in files:
         model, meta = load_weights(f, device)

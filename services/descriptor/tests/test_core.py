@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from rndf_descriptor.core import DescriptorCore
 from rndf_descriptor.localize import LocalizeConfig
+from rndf_descriptor.weights import WEIGHTS_DIR
 from rndf_protocol import InvalidArgument
 from rndf_protocol.messages import DescriptorsRequest, EncodeRequest, LocalizeRequest, Pose
 from rndf_sim.dataset import render_cloud
@@ -30,6 +33,22 @@ def _cloud(category: str, instance: int, T: np.ndarray | None = None, seed: int 
 
 def test_shipped_weights_cover_every_category(core):
     assert core.categories == sorted(CATEGORIES)
+
+
+def test_weights_from_one_file_or_a_folder_serve_every_category_they_name(tmp_path):
+    # `rndf teach/eval --weights`: other models than the shipped ones, e.g. the shared one alone
+    shared = DescriptorCore(WEIGHTS_DIR / "ndf_shared.safetensors", device="cpu")
+    assert shared.categories == sorted(CATEGORIES)
+    assert {version.split("@")[0] for _, version in shared.models.values()} == {"ndf_shared"}
+    # in a folder the first file by name that names a category serves it
+    shutil.copy(WEIGHTS_DIR / "ndf_shared.safetensors", tmp_path / "ndf_shared.safetensors")
+    shutil.copy(WEIGHTS_DIR / "ndf_rack.safetensors", tmp_path / "ndf_rack.safetensors")
+    folder = DescriptorCore(tmp_path, device="cpu")
+    assert folder.categories == sorted(CATEGORIES)
+    assert folder.models["rack"][1].startswith("ndf_rack@") and folder.models["mug"][1].startswith("ndf_shared@")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="no NDF weights"):
+        DescriptorCore(tmp_path / "empty", device="cpu")
 
 
 @pytest.mark.parametrize(

@@ -73,12 +73,12 @@ def _in_process_solver(args: argparse.Namespace):
         from rndf_solver.baselines import PoseRegression
 
         _, categories, demos = load_demos(SHIPPED_DEMOS / args.task)
-        return PoseRegression(demos, categories, DescriptorCore()).solve
+        return PoseRegression(demos, categories, DescriptorCore(args.weights)).solve
     from rndf_solver.core import SolverCore
     from rndf_solver.relational import SolveConfig, TeachConfig
 
     task_dir = Path(args.task_dir).expanduser()
-    descriptor = DescriptorCore()
+    descriptor = DescriptorCore(args.weights)
     if args.keypoint_noise > 0 or args.ablation in ("single_demo", "no_alignment"):  # taught afresh from the shipped demos
         import tempfile
 
@@ -136,9 +136,9 @@ def _record_dir(args: argparse.Namespace) -> Path | None:
 def _run_eval(args: argparse.Namespace) -> dict:
     from rndf_sim.evaluate import run_trials
 
-    if not args.in_process and (args.method != "rndf" or args.ablation or args.keypoint_noise):
+    if not args.in_process and (args.method != "rndf" or args.ablation or args.keypoint_noise or args.weights):
         raise SystemExit(
-            "rndf eval: --method, --ablation and --keypoint-noise need --in-process (the running stack serves R-NDF as taught)"
+            "rndf eval: --method, --ablation, --keypoint-noise and --weights need --in-process (the running stack serves R-NDF as taught)"
         )
     if args.keypoint_noise < 0 or (args.keypoint_noise and (args.method != "rndf" or args.ablation)):
         raise SystemExit("rndf eval: --keypoint-noise is a fraction >= 0 of A's size, for R-NDF without another ablation")
@@ -334,6 +334,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     ev.add_argument("--task-dir", default="~/.local/share/rndf/tasks", help="with --in-process: taught tasks")
     ev.add_argument(
         "--method", default="rndf", choices=["rndf", "patch_match", "pose_regression"], help="with --in-process: R-NDF or a baseline"
+    )
+    ev.add_argument(
+        "--weights", default="", help="with --in-process: an NDF weights file, or a folder of them, instead of the shipped ones"
     )
     ev.add_argument("--ablation", default="", choices=["", "no_ebm", "single_demo", "no_alignment"], help="with --in-process")
     ev.add_argument("--keypoint-noise", type=float, default=0.0, help="with --in-process: move x_AB this fraction of A's size")

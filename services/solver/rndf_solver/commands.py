@@ -7,11 +7,11 @@ import json
 from pathlib import Path
 
 
-def _local_core(task_dir: str):
+def _local_core(task_dir: str, weights: str = ""):
     from rndf_descriptor.core import DescriptorCore  # a development install has it
     from rndf_solver.core import SolverCore
 
-    return SolverCore(DescriptorCore(device="cpu"), Path(task_dir))
+    return SolverCore(DescriptorCore(weights, device="cpu"), Path(task_dir))
 
 
 def upright_demos(demos: list, role: str) -> list:
@@ -38,7 +38,7 @@ def _teach(args: argparse.Namespace) -> int:
     if args.upright_role:  # "upright on the table", learnt from where this role stood in the demos
         categories, demos = {"B": categories[args.upright_role]}, upright_demos(demos, args.upright_role)
         name = f"{categories['B']}_upright"
-    reply = _local_core(args.out).teach(TeachRequest(args.task or name, categories, demos, args.energy_steps))
+    reply = _local_core(args.out, args.weights).teach(TeachRequest(args.task or name, categories, demos, args.energy_steps))
     print(json.dumps({"task": reply.task, "version": reply.version, "demos": len(demos), "out": args.out}))
     return 0
 
@@ -66,6 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="instead, teach '<category>_upright' (on the table, at a given spot) from where this role stood in the demos",
     )
     te.add_argument("--energy-steps", type=int, default=0, help="training steps of the pair energy (0: the descriptor service's default)")
+    te.add_argument("--weights", default="", help="an NDF weights file, or a folder of them, instead of the shipped ones")
     te.add_argument("--out", default="~/.local/share/rndf/tasks", help=f"where to write it (shipped tasks: {SHIPPED_TASKS})")
     te.set_defaults(func=_teach)
     ta = sub.add_parser("tasks", help="list the installed tasks with their versions")
