@@ -229,8 +229,8 @@ def render(results_dir: Path) -> str:
         if rec.get("notes"):
             parts.append(f"\n{rec['notes']}\n")
         parts.append("\n" + render_table(rec["figures"]) + "\n")
-        for png in sorted(results_dir.glob(f"{path.stem}*.png")):
-            parts.append(f"\n![{png.stem}](results/{png.name})\n")
+        if path.with_suffix(".png").exists():  # a record's plot shares its name (once: no prefix match)
+            parts.append(f"\n![{path.stem}](results/{path.stem}.png)\n")
     return "".join(parts)
 
 

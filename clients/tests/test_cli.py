@@ -32,13 +32,14 @@ def test_status_without_a_stack_fails_clearly():
 def test_results_render_every_record_with_its_command_and_date(tmp_path, monkeypatch):
     monkeypatch.setattr(sys, "argv", ["rndf", "report", "ndf", "--save", "x.json"])
     save_record(tmp_path / "ndf.json", "NDF quality", {"mug": {"sdf_l1": 1.234, "real": {"sdf_l1": 2.5}}, "rack": {"sdf_l1": 3.0}})
-    (tmp_path / "ndf_training.png").write_bytes(b"\x89PNG")
+    (tmp_path / "ndf.png").write_bytes(b"\x89PNG")
+    (tmp_path / "ndf_training.png").write_bytes(b"\x89PNG")  # another record's plot
     record = json.loads((tmp_path / "ndf.json").read_text())
     assert record["command"] == "rndf report ndf --save x.json" and record["date"].endswith("UTC")
     text = render(tmp_path)
     assert "## NDF quality" in text and "`rndf report ndf --save x.json`" in text
     assert "| mug | 1.234 | 2.5 |" in text and "| rack | 3 |" in text
-    assert "results/ndf_training.png" in text
+    assert "results/ndf.png" in text and "results/ndf_training.png" not in text
 
 
 def test_a_terminated_command_still_runs_its_cleanup():
