@@ -184,10 +184,12 @@ def _save_eval(args: argparse.Namespace, result: dict) -> None:
     if args.save:
         from rndf_client.results import save_record
 
+        qualifiers = [args.setting, args.method, args.ablation, f"{args.cameras} cameras"]
+        qualifiers += [f"keypoint noise {args.keypoint_noise:g} of A's size" if args.keypoint_noise else ""]
+        qualifiers += [f"NDF weights {args.weights}" if args.weights else ""]  # not the shipped models
         save_record(
             args.save,
-            f"Success: {args.task} ({args.setting}, {args.method}{', ' + args.ablation if args.ablation else ''}, {args.cameras} cameras"
-            + (f", keypoint noise {args.keypoint_noise:g} of A's size)" if args.keypoint_noise else ")"),
+            f"Success: {args.task} ({', '.join(q for q in qualifiers if q)})",
             summary,
             "Unseen (test-split) instances; judged by contact after 2 s, upright within 15 deg (bowl, bottle), no deep contact, flip test for resting relations. placement error: B's relation point to A's before physics.",
         )

@@ -368,3 +368,18 @@ def test_a_demo_summary_counts_each_stage_and_names_the_missed_scenes():
     assert out["success_rate"] == pytest.approx(1 / 3)
     assert out["plan_ok"] == "2/3" and out["place_ok"] == "2/2" and out["pick_ok"] == "0/0"
     assert out["misses"] == [{"seed": 1, "reason": "failed: hanging"}, {"seed": 2, "reason": "NOT_FOUND: no grasp"}]
+
+
+def test_an_eval_record_names_the_weights_it_was_judged_with(tmp_path):
+    import argparse
+
+    from rndf_sim.commands import _save_eval
+
+    outcomes = [{"reason": "ok"}, {"reason": "failed: hanging"}]
+    common = dict(task="mug_on_rack", setting="upright", method="rndf", ablation="", cameras=4, keypoint_noise=0.0, json=False)
+    _save_eval(argparse.Namespace(**common, weights="", save=tmp_path / "shipped.json"), {"outcomes": outcomes})
+    _save_eval(argparse.Namespace(**common, weights="runs/m", save=tmp_path / "other.json"), {"outcomes": outcomes})
+    assert json.loads((tmp_path / "shipped.json").read_text())["title"] == "Success: mug_on_rack (upright, rndf, 4 cameras)"
+    other = json.loads((tmp_path / "other.json").read_text())
+    assert other["title"] == "Success: mug_on_rack (upright, rndf, 4 cameras, NDF weights runs/m)"
+    assert other["figures"]["reasons"] == {"ok": 1, "failed: hanging": 1}
