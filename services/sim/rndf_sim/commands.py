@@ -184,9 +184,14 @@ def _save_eval(args: argparse.Namespace, result: dict) -> None:
     if args.save:
         from rndf_client.results import save_record
 
-        qualifiers = [args.setting, args.method, args.ablation, f"{args.cameras} cameras"]
-        qualifiers += [f"keypoint noise {args.keypoint_noise:g} of A's size" if args.keypoint_noise else ""]
-        qualifiers += [f"NDF weights {args.weights}" if args.weights else ""]  # not the shipped models
+        qualifiers = [
+            args.setting,
+            args.method,
+            args.ablation,
+            f"{args.cameras} cameras",
+            f"keypoint noise {args.keypoint_noise:g} of A's size" if args.keypoint_noise else "",
+            f"NDF weights {args.weights}" if args.weights else "",  # not the shipped models
+        ]
         save_record(
             args.save,
             f"Success: {args.task} ({', '.join(q for q in qualifiers if q)})",
