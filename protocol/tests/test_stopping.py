@@ -15,6 +15,7 @@ stop = StopSignal()
 print("ready", flush=True)
 while not stop.wait(0.001):
     pass
+print("left the loop", flush=True)
 sys.exit(3)
 """
 
@@ -27,7 +28,10 @@ def test_sigterm_ends_a_loop_of_short_waits_every_time():
         for _ in range(3):  # repeated signals, as `timeout` and a supervisor both send
             child.send_signal(signal.SIGTERM)
         try:
-            assert child.wait(10) == 3
+            assert child.wait(10) in (3, -signal.SIGTERM)  # hung if this times out
+            # a signal that lands after the loop, while the interpreter shuts down (it puts the
+            # default handlers back), ends the process by SIGTERM: what it had to do is done
+            assert child.stdout.read().strip() == "left the loop"
         finally:
             child.kill()
 

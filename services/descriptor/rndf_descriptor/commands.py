@@ -21,6 +21,7 @@ def _train(args: argparse.Namespace) -> int:
         init=Path(args.init) if args.init else None,
         max_steps=args.steps,
         max_minutes=args.minutes,
+        schedule=args.schedule,
         batch=args.batch,
         points=args.points,
         keypoint_queries=args.keypoint_queries,
@@ -81,6 +82,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     train.add_argument("--init", default=None, help="start from these weights (fine-tune), e.g. the shared model's")
     train.add_argument("--steps", type=int, default=12000)
     train.add_argument("--minutes", type=float, default=120.0)
+    train.add_argument(
+        "--schedule", choices=["steps", "minutes"], default="steps", help="the learning-rate decay runs over --steps or over --minutes"
+    )
     train.add_argument("--batch", type=int, default=16)
     train.add_argument("--points", type=int, default=256, help="cloud size after density normalisation (thin parts need more)")
     train.add_argument(

@@ -27,6 +27,7 @@ SDF_CLAMP_M = 0.05
 # near-surface queries this close to one of the instance's labelled keypoints count as "at a
 # keypoint" for `TrainConfig.keypoint_queries` (a rack's peg mid and tip cover most of the peg)
 KEYPOINT_RADIUS_M = 0.03
+SCHEDULES = ("steps", "minutes")
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,9 @@ class TrainConfig:
     keypoint_queries: float = 0.0
     max_steps: int = 20000
     max_minutes: float = 120.0
+    # what the cosine decay runs over: "steps" (repeatable to the bit) or "minutes" (the decay
+    # ends when the time budget does, whatever this machine's pace; `max_steps` is then a cap)
+    schedule: str = "steps"
     checkpoint_every: int = 200
     eval_every: int = 500
     log_every: int = 50
@@ -58,6 +62,8 @@ class TrainConfig:
         for name in ("batch", "queries", "points", "max_steps", "checkpoint_every", "eval_every", "log_every", "threads"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"TrainConfig.{name}: must be positive, got {getattr(self, name)}")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"TrainConfig.schedule: one of {SCHEDULES}, got {self.schedule!r}")
         if not 0.0 <= self.keypoint_queries <= 1.0:
             raise ValueError(f"TrainConfig.keypoint_queries: a fraction in [0, 1], got {self.keypoint_queries}")
 
@@ -185,6 +191,13 @@ def _plot(history: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def lr_factor(cfg: TrainConfig, step: int, minutes: float) -> float:
+    """Cosine decay from 1 to 0.1 over the planned steps or minutes: late steps at a small rate
+    keep from undoing early progress."""
+    progress = step / cfg.max_steps if cfg.schedule == "steps" else minutes / cfg.max_minutes
+    return 0.1 + 0.9 * 0.5 * (1 + np.cos(np.pi * min(1.0, progress)))
+
+
 def _save_checkpoint(path: Path, state: dict) -> None:
     tmp = path.with_name(path.name + ".tmp")
     torch.save(state, tmp)
@@ -216,8 +229,6 @@ def train(cfg: TrainConfig) -> dict:
         model.load_state_dict(start_model.state_dict())
         print(f"fine-tuning from {meta['version']}", flush=True)
     rng = np.random.default_rng([cfg.seed, step])
-    # cosine decay over the planned steps keeps late steps from undoing early progress
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.1 + 0.9 * 0.5 * (1 + np.cos(np.pi * min(1.0, (s + step) / cfg.max_steps))))
     start = time.time() - elapsed
     bar = tqdm(total=cfg.max_steps, initial=step, desc="train ndf", mininterval=20)
     running = []
@@ -226,8 +237,9 @@ def train(cfg: TrainConfig) -> dict:
         loss = sdf_loss(model(points, queries), target)
         opt.zero_grad()
         loss.backward()
+        for group in opt.param_groups:
+            group["lr"] = cfg.lr * lr_factor(cfg, step, (time.time() - start) / 60)
         opt.step()
-        sched.step()
         step += 1
         running.append(loss.item())
         bar.update(1)

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from rndf_descriptor.model import NDFConfig
-from rndf_descriptor.training import TrainConfig, train
+from rndf_descriptor.training import TrainConfig, lr_factor, train
 from rndf_descriptor.weights import load_weights
 from rndf_protocol.messages import DescriptorsRequest
 from rndf_sim.dataset import DatasetSpec, generate
@@ -130,3 +130,14 @@ def test_keypoint_queries_draw_near_surface_queries_at_labelled_keypoints(data):
 
     no_keypoints = _at_keypoint(clouds.queries[:2], np.zeros((2, 0, 3), np.float32))  # a user's meshes may have none
     assert no_keypoints.shape == (2, clouds.queries.shape[1]) and not no_keypoints.any()
+
+
+def test_the_learning_rate_decays_over_the_steps_or_over_the_minutes_as_configured(data, tmp_path):
+    by_steps = _cfg(data, tmp_path, 100)
+    by_minutes = TrainConfig(("bowl",), max_steps=100, max_minutes=60.0, schedule="minutes")
+    assert lr_factor(by_steps, 0, 59.0) == pytest.approx(1.0)
+    assert lr_factor(by_steps, 50, 0.0) == pytest.approx(0.55) and lr_factor(by_steps, 100, 0.0) == pytest.approx(0.1)
+    assert lr_factor(by_minutes, 99, 0.0) == pytest.approx(1.0)
+    assert lr_factor(by_minutes, 0, 30.0) == pytest.approx(0.55) and lr_factor(by_minutes, 0, 90.0) == pytest.approx(0.1)
+    with pytest.raises(ValueError, match=r"TrainConfig\.schedule"):
+        TrainConfig(("bowl",), schedule="epochs")

@@ -140,6 +140,8 @@ def _run_eval(args: argparse.Namespace) -> dict:
         raise SystemExit(
             "rndf eval: --method, --ablation, --keypoint-noise and --weights need --in-process (the running stack serves R-NDF as taught)"
         )
+    if args.method == "patch_match" and args.weights:
+        raise SystemExit("rndf eval: --method patch_match uses no NDF, so --weights would change nothing")
     if args.keypoint_noise < 0 or (args.keypoint_noise and (args.method != "rndf" or args.ablation)):
         raise SystemExit("rndf eval: --keypoint-noise is a fraction >= 0 of A's size, for R-NDF without another ablation")
     if args.in_process:  # development: solver + descriptor cores in this process, no stack

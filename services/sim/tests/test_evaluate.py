@@ -383,3 +383,13 @@ def test_an_eval_record_names_the_weights_it_was_judged_with(tmp_path):
     other = json.loads((tmp_path / "other.json").read_text())
     assert other["title"] == "Success: mug_on_rack (upright, rndf, 4 cameras, NDF weights runs/m)"
     assert other["figures"]["reasons"] == {"ok": 1, "failed: hanging": 1}
+
+
+def test_eval_refuses_weights_that_the_method_would_not_use():
+    import argparse
+
+    from rndf_sim.commands import _run_eval
+
+    args = argparse.Namespace(method="patch_match", weights="runs/m", in_process=True, ablation="", keypoint_noise=0.0)
+    with pytest.raises(SystemExit, match="patch_match uses no NDF"):
+        _run_eval(args)
