@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from rndf_planner.config import PlannerConfig
 from rndf_planner.core import PlannerCore
 from rndf_planner.kinematics import HOME
 from rndf_planner.planning import ACCELERATION_LIMIT, Scene
@@ -15,7 +16,9 @@ from rndf_protocol.messages import PlanRequest, Pose
 
 @pytest.fixture(scope="module")
 def core():
-    return PlannerCore()
+    # the planner's budget is wall-clock: these tests judge the paths, so a loaded machine (CPU
+    # starved, one walled-in carry took over 3 s) must not turn a path into NOT_FOUND
+    return PlannerCore(PlannerConfig(plan_timeout_s=20.0))
 
 
 def _down(x: float, y: float, z: float) -> Pose:
