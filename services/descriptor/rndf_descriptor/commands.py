@@ -48,16 +48,19 @@ def _train(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from rndf_descriptor.report import localize_benchmark, report
 
+    if args.model == "localize" and args.weights:
+        raise SystemExit("rndf report: --weights is for `ndf`; `localize` benchmarks the shipped models")
     if args.model == "localize":
         figures = {c: localize_benchmark(c, problems=args.problems) for c in args.categories}
     else:
-        figures = report(Path(args.data), Path(args.real_meshes) if args.real_meshes else None, samples=args.samples)
+        weights = Path(args.weights) if args.weights else None
+        figures = report(Path(args.data), Path(args.real_meshes) if args.real_meshes else None, samples=args.samples, weights=weights)
     print(json.dumps(figures, indent=None if args.json else 2))
     if args.save:
         from rndf_client.results import save_record
 
         title = (
-            "NDF quality (test instances and real meshes)"
+            "NDF quality (test instances and real meshes" + (f", NDF weights {args.weights})" if args.weights else ")")
             if args.model == "ndf"
             else "Pose localisation: default search vs reference settings"
         )
@@ -102,6 +105,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     rep.add_argument("--problems", type=int, default=6, help="for localize")
     rep.add_argument("--data", default="data/ndf")
     rep.add_argument("--real-meshes", default="../shared/real-meshes")
+    rep.add_argument("--weights", default="", help="for ndf: a weights file, or a folder of them, instead of the shipped ones")
     rep.add_argument("--samples", type=int, default=64)
     rep.add_argument("--json", action="store_true")
     rep.add_argument("--save", default=None, help="also save a record for `rndf results`, e.g. docs/results/ndf.json")

@@ -51,6 +51,15 @@ def test_weights_from_one_file_or_a_folder_serve_every_category_they_name(tmp_pa
         DescriptorCore(tmp_path / "empty", device="cpu")
 
 
+def test_the_localize_benchmark_refuses_weights_it_would_not_use():
+    import argparse
+
+    from rndf_descriptor.commands import _report
+
+    with pytest.raises(SystemExit, match="--weights is for `ndf`"):
+        _report(argparse.Namespace(model="localize", weights="runs/m"))
+
+
 @pytest.mark.parametrize(
     ("points", "message"),
     [
