@@ -10,7 +10,7 @@ from rndf_protocol.config import ServiceConfig
 @dataclass(frozen=True)
 class DescriptorConfig(ServiceConfig):
     device: str = "auto"  # auto | cpu | cuda
-    weights: str = ""  # a .safetensors file or a folder of them; empty = every file shipped in rndf_descriptor/weights/
+    weights: str = ""  # a .safetensors file or a folder of them, several joined by ':' (the first that names a category serves it); empty = every file shipped in rndf_descriptor/weights/
     # torch threads per request: concurrent work (a solve's two stages, the halves of a
     # refinement, the workers) fills the cores; 2 threads each oversubscribed them (docs/DESIGN.md)
     threads: int = 1

@@ -47,13 +47,17 @@ def load_weights(path: Path, device: str | torch.device = "cpu") -> tuple[NDF, d
 
 
 def load_category_models(weights: str | Path = "", device: str | torch.device = "cpu") -> dict[str, tuple[NDF, str]]:
-    """category -> (model, version) from one weights file, from every file in a directory, or
-    from every shipped file (a shared model lists several categories in its metadata; the first
-    file by name that names a category wins)."""
-    source = Path(weights) if weights else WEIGHTS_DIR
-    files = sorted(source.glob("*.safetensors")) if source.is_dir() else [source]
-    if weights and not files:
-        raise FileNotFoundError(f"no NDF weights (*.safetensors) in {source}")
+    """category -> (model, version) from weights files, folders of them, or several of either
+    joined by `os.pathsep` (a candidate before the shipped folder), else every shipped file. A
+    shared model lists several categories in its metadata; the first file, in the order given
+    and by name within a folder, that names a category wins."""
+    sources = [Path(part) for part in str(weights).split(os.pathsep)] if weights else [WEIGHTS_DIR]
+    files: list[Path] = []
+    for source in sources:
+        found = sorted(source.glob("*.safetensors")) if source.is_dir() else [source]
+        if weights and not found:
+            raise FileNotFoundError(f"no NDF weights (*.safetensors) in {source}")
+        files += found
     models: dict[str, tuple[NDF, str]] = {}
     for f in files:
         model, meta = load_weights(f, device)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 
 import numpy as np
@@ -46,6 +47,11 @@ def test_weights_from_one_file_or_a_folder_serve_every_category_they_name(tmp_pa
     folder = DescriptorCore(tmp_path, device="cpu")
     assert folder.categories == sorted(CATEGORIES)
     assert folder.models["rack"][1].startswith("ndf_rack@") and folder.models["mug"][1].startswith("ndf_shared@")
+    # several sources joined by os.pathsep: a candidate first, the rest from the shipped folder
+    layered = DescriptorCore(f"{WEIGHTS_DIR / 'ndf_shared.safetensors'}{os.pathsep}{WEIGHTS_DIR}", device="cpu")
+    assert {c for c, (_, version) in layered.models.items() if version.startswith("ndf_shared@")} == set(CATEGORIES)
+    later_first = DescriptorCore(f"{WEIGHTS_DIR / 'ndf_rack.safetensors'}{os.pathsep}{tmp_path}", device="cpu")
+    assert later_first.models["rack"][1].startswith("ndf_rack@") and later_first.models["bowl"][1].startswith("ndf_shared@")
     (tmp_path / "empty").mkdir()
     with pytest.raises(FileNotFoundError, match="no NDF weights"):
         DescriptorCore(tmp_path / "empty", device="cpu")

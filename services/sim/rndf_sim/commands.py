@@ -345,7 +345,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--method", default="rndf", choices=["rndf", "patch_match", "pose_regression"], help="with --in-process: R-NDF or a baseline"
     )
     ev.add_argument(
-        "--weights", default="", help="with --in-process: an NDF weights file, or a folder of them, instead of the shipped ones"
+        "--weights",
+        default="",
+        help="with --in-process: an NDF weights file or a folder of them (several joined by ':', the first that names a category serves it) instead of the shipped ones",
     )
     ev.add_argument("--ablation", default="", choices=["", "no_ebm", "single_demo", "no_alignment"], help="with --in-process")
     ev.add_argument("--keypoint-noise", type=float, default=0.0, help="with --in-process: move x_AB this fraction of A's size")
