@@ -48,9 +48,9 @@ def _train(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from rndf_descriptor.report import localize_benchmark, report
 
-    if args.model == "localize" and args.weights:
-        raise SystemExit("rndf report: --weights is for `ndf`; `localize` benchmarks the shipped models")
     if args.model == "localize":
+        if args.weights:
+            raise SystemExit("rndf report: --weights is for `ndf`; `localize` benchmarks the shipped models")
         figures = {c: localize_benchmark(c, problems=args.problems) for c in args.categories}
     else:
         weights = Path(args.weights) if args.weights else None
@@ -60,7 +60,7 @@ def _report(args: argparse.Namespace) -> int:
         from rndf_client.results import save_record
 
         title = (
-            "NDF quality (test instances and real meshes" + (f", NDF weights {args.weights})" if args.weights else ")")
+            f"NDF quality (test instances and real meshes{f', NDF weights {args.weights}' if args.weights else ''})"
             if args.model == "ndf"
             else "Pose localisation: default search vs reference settings"
         )

@@ -237,8 +237,9 @@ def train(cfg: TrainConfig) -> dict:
         loss = sdf_loss(model(points, queries), target)
         opt.zero_grad()
         loss.backward()
+        lr = cfg.lr * lr_factor(cfg, step, (time.time() - start) / 60)
         for group in opt.param_groups:
-            group["lr"] = cfg.lr * lr_factor(cfg, step, (time.time() - start) / 60)
+            group["lr"] = lr
         opt.step()
         step += 1
         running.append(loss.item())
