@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from pathlib import Path
 
@@ -123,10 +124,24 @@ def _soak(args: argparse.Namespace) -> int:
 
 
 def _results(args: argparse.Namespace) -> int:
-    from rndf_client.results import write_results
+    from rndf_client.results import rerun, rerun_commands, write_results
 
+    failed = []
+    if args.rerun:
+        if args.lanes < 1:
+            raise SystemExit(f"--lanes: at least 1, got {args.lanes}")
+        try:
+            jobs = rerun_commands(Path(args.dir), args.rerun)
+        except ValueError as e:
+            raise SystemExit(str(e)) from None
+        if args.dry_run:
+            print("\n".join(shlex.join(argv) for _, argv in jobs))
+            return 0
+        status = rerun(jobs, args.lanes, Path(args.log_dir))
+        failed = [f"{path} (exit {code}, log {Path(args.log_dir) / path.stem}.log)" for path, code in status.items() if code]
+        print("\n".join(["rerun failed, records kept as they were:", *failed]) if failed else f"{len(jobs)} records rerun", file=sys.stderr)
     print(write_results(Path(args.dir), Path(args.out)))
-    return 0
+    return 1 if failed else 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -157,4 +172,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     res = sub.add_parser("results", help="regenerate docs/RESULTS.md from the saved benchmark records")
     res.add_argument("--dir", default="docs/results")
     res.add_argument("--out", default="docs/RESULTS.md")
+    res.add_argument(
+        "--rerun", nargs="+", default=[], metavar="GLOB", help="first run these records' own commands again, e.g. 'success_mug_on_rack_*'"
+    )
+    res.add_argument("--lanes", type=int, default=1, help="with --rerun: commands at a time")
+    res.add_argument("--log-dir", default="runs/rerun", help="with --rerun: each command's output, NAME.log")
+    res.add_argument("--dry-run", action="store_true", help="with --rerun: print the commands only")
     res.set_defaults(func=_results)

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import json
 
-from rndf_client.results import plot_success, render, save_record, write_results
+import pytest
+
+from rndf_client.results import plot_success, render, rerun, rerun_commands, save_record, write_results
 
 
 def _cell(tmp_path, name, **figures):
@@ -60,3 +62,29 @@ def test_a_list_of_rows_in_a_record_is_rendered_as_its_own_table(tmp_path):
     assert "| p50_s | 0.5 |" in lines and "| throughput.task | bowl_on_mug |" in lines
     header = lines.index("| clients | solves_per_s |")
     assert lines[header - 2] == "throughput.rows:" and lines[header + 2 : header + 4] == ["| 1 | 1.5 |", "| 4 | 2.25 |"]
+
+
+def test_rerun_runs_each_records_own_command_and_saves_it_back_over_the_record(tmp_path):
+    records = tmp_path / "results"
+    elsewhere = tmp_path / "elsewhere.json"
+    command = f"rndf dataset --category bowl --samples 2 --split heldout --workers 1 --out {tmp_path / 'data'} --save {elsewhere}"
+    (records / "dataset_rate.json").parent.mkdir()
+    for name, cmd in [("dataset_rate", command), ("broken", "rndf dataset --category no_such --save x.json")]:
+        (records / f"{name}.json").write_text(json.dumps({"title": name, "command": cmd, "date": "then", "figures": {}}))
+    jobs = rerun_commands(records, ["*.json"])
+    assert [argv[-1] for _, argv in jobs] == [str(records / "broken.json"), str(records / "dataset_rate.json")]
+    status = rerun(jobs, lanes=2, log_dir=tmp_path / "logs")
+    assert status[records / "broken.json"] != 0 and "no_such" in (tmp_path / "logs" / "broken.log").read_text()
+    assert json.loads((records / "broken.json").read_text())["date"] == "then"  # a failed command leaves its record
+    assert status[records / "dataset_rate.json"] == 0 and not elsewhere.exists()
+    fresh = json.loads((records / "dataset_rate.json").read_text())
+    assert fresh["date"] != "then" and fresh["figures"]["samples"] == 2
+    assert fresh["command"] == command.replace(str(elsewhere), str(records / "dataset_rate.json"))
+
+
+def test_rerun_refuses_what_it_cannot_run(tmp_path):
+    (tmp_path / "status.json").write_text(json.dumps({"title": "t", "command": "rndf status --json", "date": "d", "figures": {}}))
+    with pytest.raises(ValueError, match="saves no record"):
+        rerun_commands(tmp_path, ["status.json"])
+    with pytest.raises(ValueError, match="no record"):
+        rerun_commands(tmp_path, ["success_*"])

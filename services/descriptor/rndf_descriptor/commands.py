@@ -53,8 +53,7 @@ def _report(args: argparse.Namespace) -> int:
             raise SystemExit("rndf report: --weights is for `ndf`; `localize` benchmarks the shipped models")
         figures = {c: localize_benchmark(c, problems=args.problems) for c in args.categories}
     else:
-        weights = Path(args.weights) if args.weights else None
-        figures = report(Path(args.data), Path(args.real_meshes) if args.real_meshes else None, samples=args.samples, weights=weights)
+        figures = report(Path(args.data), Path(args.real_meshes) if args.real_meshes else None, samples=args.samples, weights=args.weights)
     print(json.dumps(figures, indent=None if args.json else 2))
     if args.save:
         from rndf_client.results import save_record

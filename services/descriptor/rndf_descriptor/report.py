@@ -38,8 +38,8 @@ TRANSFER_KEYPOINT = {
 REAL_KEYPOINT = {"mug": "rim_centre", "bowl": "rim_centre", "bottle": "cap_centre", "container": "rim_centre"}
 
 
-def _models(weights: Path | None) -> dict[str, tuple[NDF, str]]:
-    out = load_category_models(weights or "")
+def _models(weights: str) -> dict[str, tuple[NDF, str]]:
+    out = load_category_models(weights)
     if not out:
         raise FileNotFoundError(f"no NDF weights in {WEIGHTS_DIR}: train them with `rndf train ndf`")
     return out
@@ -99,13 +99,16 @@ def _keypoint_errors(model: NDF, data_dir: Path, category: str, pairs: int) -> l
 
 
 @torch.no_grad()
-def _real_figures(model: NDF, category: str, real_dir: Path, seed: int = 0) -> dict:
-    """Clouds of the real meshes rendered as training clouds are; SDF error and point transfer."""
+def _real_figures(model: NDF, category: str, real_dir: Path, sources: int = 8, seed: int = 0) -> dict:
+    """Clouds of the real meshes rendered as training clouds are; SDF error, and transfer of the
+    point from `sources` procedural test instances to each (with one source, 2 real mugs gave a
+    median of 2 draws; 8 give 16 and the share within 20 mm)."""
     from rndf_sim.dataset import make_sample
     from rndf_sim.objects import SPLITS, load_mesh_directory, make_object
 
     rng = np.random.default_rng(seed)
     objs = load_mesh_directory(real_dir / category, category)
+    kp = REAL_KEYPOINT[category]
     sdf_errs, transfer = [], []
     for obj in objs:
         sample = make_sample(obj, rng)
@@ -114,21 +117,23 @@ def _real_figures(model: NDF, category: str, real_dir: Path, seed: int = 0) -> d
         pred = model(torch.from_numpy(cloud[None]), q)[0].numpy()
         near = np.abs(sample["sdf"]) < 0.005
         sdf_errs.append(float(np.abs(pred - sample["sdf"])[near].mean() * 1000))
-        kp = REAL_KEYPOINT[category]
         truth = sample["keypoints"]["top_centre"]
-        src_obj = make_object(category, SPLITS["test"][0])
-        src = make_sample(src_obj, rng)
-        found = transfer_point(model, normalize_density(src["points"], model.input_points), src["keypoints"][kp], cloud)
-        transfer.append(float(np.linalg.norm(found - truth) * 1000))
+        for instance in SPLITS["test"][:sources]:
+            src = make_sample(make_object(category, instance), rng)
+            found = transfer_point(model, normalize_density(src["points"], model.input_points), src["keypoints"][kp], cloud)
+            transfer.append(float(np.linalg.norm(found - truth) * 1000))
     return {
         "objects": [o.name for o in objs],
         "sdf_l1": float(np.mean(sdf_errs)),
-        "keypoint_transfer_mm": float(np.median(transfer)),
-        "keypoint": REAL_KEYPOINT[category],
+        "keypoint_transfer_mm": round(float(np.median(transfer)), 2),
+        "keypoint": kp,
+        "keypoint_within_20mm": round(float(np.mean(np.array(transfer) < 20)), 3),
+        "sources": sources,
     }
 
 
-def report(data_dir: Path, real_dir: Path | None = None, samples: int = 64, weights: Path | None = None) -> dict:
+def report(data_dir: Path, real_dir: Path | None = None, samples: int = 64, weights: str = "") -> dict:
+    """weights: as `load_category_models` takes them (files or folders joined by ':'); empty: the shipped ones."""
     out: dict[str, dict] = {}
     for category, (model, version) in sorted(_models(weights).items()):
         test = CloudSet(data_dir, "test", (category,), model.input_points)

@@ -66,6 +66,25 @@ def test_the_localize_benchmark_refuses_weights_it_would_not_use():
         _report(argparse.Namespace(model="localize", weights="runs/m"))
 
 
+def test_a_point_transfers_by_nearest_descriptor_to_where_it_went_on_the_moved_object(core):
+    # the report's transfer figures: a mug seen afresh in another pose (its own cloud sample)
+    from rndf_descriptor.density import normalize_density
+    from rndf_descriptor.report import transfer_point
+
+    model = core.models["mug"][0]
+    obj = make_object("mug", 1003)
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("xyz", [2.2, 0.3, -1.0]).as_matrix()
+    T[:3, 3] = [-0.1, 0.25, 0.05]
+    src = normalize_density(_cloud("mug", 1003), model.input_points)
+    dst = normalize_density(_cloud("mug", 1003, T, seed=1), model.input_points)
+    truth = T[:3, :3] @ obj.keypoints["handle_centre"] + T[:3, 3]
+    found = transfer_point(model, src, obj.keypoints["handle_centre"], dst)
+    # 4000 candidates over the box leave about 1 cm between neighbours; the mug's other
+    # keypoints lie 59-69 mm from its handle centre
+    assert np.linalg.norm(found - truth) < 0.02
+
+
 @pytest.mark.parametrize(
     ("points", "message"),
     [
