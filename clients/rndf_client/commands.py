@@ -124,7 +124,7 @@ def _soak(args: argparse.Namespace) -> int:
 
 
 def _results(args: argparse.Namespace) -> int:
-    from rndf_client.results import rerun, rerun_commands, write_results
+    from rndf_client.results import rerun, rerun_commands, rerun_log, write_results
 
     failed = []
     if args.rerun:
@@ -138,7 +138,7 @@ def _results(args: argparse.Namespace) -> int:
             print("\n".join(shlex.join(argv) for _, argv in jobs))
             return 0
         status = rerun(jobs, args.lanes, Path(args.log_dir))
-        failed = [f"{path} (exit {code}, log {Path(args.log_dir) / path.stem}.log)" for path, code in status.items() if code]
+        failed = [f"{path} (exit {code}, log {rerun_log(Path(args.log_dir), path)})" for path, code in status.items() if code]
         print("\n".join(["rerun failed, records kept as they were:", *failed]) if failed else f"{len(jobs)} records rerun", file=sys.stderr)
     print(write_results(Path(args.dir), Path(args.out)))
     return 1 if failed else 0

@@ -263,6 +263,11 @@ def rerun_commands(results_dir: Path, patterns: list[str]) -> list[tuple[Path, l
     return jobs
 
 
+def rerun_log(log_dir: Path, record: Path) -> Path:
+    """Where `rerun` writes the output of a record's command."""
+    return log_dir / f"{record.stem}.log"
+
+
 def rerun(jobs: list[tuple[Path, list[str]]], lanes: int, log_dir: Path) -> dict[Path, int]:
     """Run the jobs `lanes` at a time, each in its own process with its output in
     log_dir/NAME.log; the exit status of each. A failed command leaves its record as it was."""
@@ -273,7 +278,7 @@ def rerun(jobs: list[tuple[Path, list[str]]], lanes: int, log_dir: Path) -> dict
 
     def run(job: tuple[Path, list[str]]) -> tuple[Path, int]:
         path, argv = job
-        with (log_dir / f"{path.stem}.log").open("w") as log:
+        with rerun_log(log_dir, path).open("w") as log:
             return path, subprocess.call([str(rndf) if rndf.exists() else argv[0], *argv[1:]], stdout=log, stderr=subprocess.STDOUT)
 
     status = {}

@@ -8,6 +8,7 @@ compose configure a service the same way.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import os
 import tomllib
@@ -109,3 +110,12 @@ def load_service_config(cls: type[C], service: str, default_path: Path, argv: li
     args = parser.parse_args(argv)
     setup_logging(service)
     return load_config(cls, args.config, env_prefix=f"RNDF_{service}")
+
+
+def add_weights_argument(parser: argparse.ArgumentParser, when: str = "") -> None:
+    """--weights as every command that loads NDF models takes it; `when` qualifies it, e.g. "for ndf: "."""
+    parser.add_argument(
+        "--weights",
+        default="",
+        help=f"{when}an NDF weights file or a folder of them (several joined by ':', the first that names a category serves it) instead of the shipped ones",
+    )

@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from rndf_protocol.config import add_weights_argument
+
 CATEGORIES = ("mug", "bowl", "bottle", "rack", "container")
 
 
@@ -104,11 +106,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     rep.add_argument("--problems", type=int, default=6, help="for localize")
     rep.add_argument("--data", default="data/ndf")
     rep.add_argument("--real-meshes", default="../shared/real-meshes")
-    rep.add_argument(
-        "--weights",
-        default="",
-        help="for ndf: a weights file or a folder of them (several joined by ':', the first that names a category serves it) instead of the shipped ones",
-    )
+    add_weights_argument(rep, when="for ndf: ")
     rep.add_argument("--samples", type=int, default=64)
     rep.add_argument("--json", action="store_true")
     rep.add_argument("--save", default=None, help="also save a record for `rndf results`, e.g. docs/results/ndf.json")

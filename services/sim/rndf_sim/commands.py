@@ -7,6 +7,8 @@ import json
 import time
 from pathlib import Path
 
+from rndf_protocol.config import add_weights_argument
+
 
 def _emit(figures: dict, save: str | None, title: str, notes: str) -> None:
     """Print the figures; with --save, also keep them as a record for `rndf results`."""
@@ -344,11 +346,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     ev.add_argument(
         "--method", default="rndf", choices=["rndf", "patch_match", "pose_regression"], help="with --in-process: R-NDF or a baseline"
     )
-    ev.add_argument(
-        "--weights",
-        default="",
-        help="with --in-process: an NDF weights file or a folder of them (several joined by ':', the first that names a category serves it) instead of the shipped ones",
-    )
+    add_weights_argument(ev, when="with --in-process: ")
     ev.add_argument("--ablation", default="", choices=["", "no_ebm", "single_demo", "no_alignment"], help="with --in-process")
     ev.add_argument("--keypoint-noise", type=float, default=0.0, help="with --in-process: move x_AB this fraction of A's size")
     ev.add_argument("--objects", nargs="+", default=[], help="CATEGORY=DIR: your meshes of a category instead of procedural ones")

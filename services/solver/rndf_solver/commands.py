@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from rndf_protocol.config import add_weights_argument
+
 
 def _local_core(task_dir: str, weights: str = ""):
     from rndf_descriptor.core import DescriptorCore  # a development install has it
@@ -66,11 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="instead, teach '<category>_upright' (on the table, at a given spot) from where this role stood in the demos",
     )
     te.add_argument("--energy-steps", type=int, default=0, help="training steps of the pair energy (0: the descriptor service's default)")
-    te.add_argument(
-        "--weights",
-        default="",
-        help="an NDF weights file or a folder of them (several joined by ':', the first that names a category serves it) instead of the shipped ones",
-    )
+    add_weights_argument(te)
     te.add_argument("--out", default="~/.local/share/rndf/tasks", help=f"where to write it (shipped tasks: {SHIPPED_TASKS})")
     te.set_defaults(func=_teach)
     ta = sub.add_parser("tasks", help="list the installed tasks with their versions")
