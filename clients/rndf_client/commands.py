@@ -137,9 +137,13 @@ def _results(args: argparse.Namespace) -> int:
         if args.dry_run:
             print("\n".join(shlex.join(argv) for _, argv in jobs))
             return 0
-        status = rerun(jobs, args.lanes, Path(args.log_dir))
-        failed = [f"{path} (exit {code}, log {rerun_log(Path(args.log_dir), path)})" for path, code in status.items() if code]
-        print("\n".join(["rerun failed, records kept as they were:", *failed]) if failed else f"{len(jobs)} records rerun", file=sys.stderr)
+        outcomes = rerun(jobs, args.lanes, Path(args.log_dir))
+        failed = [
+            f"{path} (exit {o.exit_code}, log {rerun_log(Path(args.log_dir), path)})" for path, o in outcomes.items() if not o.rewritten
+        ]
+        print(f"{len(jobs) - len(failed)} of {len(jobs)} records saved again", file=sys.stderr)
+        if failed:
+            print("\n".join(["not saved, kept as they were:", *failed]), file=sys.stderr)
     print(write_results(Path(args.dir), Path(args.out)))
     return 1 if failed else 0
 

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import json
+import sys
 
 import pytest
 
-from rndf_client.results import plot_success, render, rerun, rerun_commands, save_record, write_results
+from rndf_client.results import RerunOutcome, plot_success, render, rerun, rerun_commands, save_record, write_results
 
 
 def _cell(tmp_path, name, **figures):
@@ -73,10 +74,11 @@ def test_rerun_runs_each_records_own_command_and_saves_it_back_over_the_record(t
         (records / f"{name}.json").write_text(json.dumps({"title": name, "command": cmd, "date": "then", "figures": {}}))
     jobs = rerun_commands(records, ["*.json"])
     assert [argv[-1] for _, argv in jobs] == [str(records / "broken.json"), str(records / "dataset_rate.json")]
-    status = rerun(jobs, lanes=2, log_dir=tmp_path / "logs")
-    assert status[records / "broken.json"] != 0 and "no_such" in (tmp_path / "logs" / "broken.log").read_text()
+    outcomes = rerun(jobs, lanes=2, log_dir=tmp_path / "logs")
+    assert outcomes[records / "broken.json"].exit_code != 0 and "no_such" in (tmp_path / "logs" / "broken.log").read_text()
+    assert not outcomes[records / "broken.json"].rewritten
     assert json.loads((records / "broken.json").read_text())["date"] == "then"  # a failed command leaves its record
-    assert status[records / "dataset_rate.json"] == 0 and not elsewhere.exists()
+    assert outcomes[records / "dataset_rate.json"] == RerunOutcome(0, True) and not elsewhere.exists()
     fresh = json.loads((records / "dataset_rate.json").read_text())
     assert fresh["date"] != "then" and fresh["figures"]["samples"] == 2
     assert fresh["command"] == command.replace(str(elsewhere), str(records / "dataset_rate.json"))
@@ -88,3 +90,12 @@ def test_rerun_refuses_what_it_cannot_run(tmp_path):
         rerun_commands(tmp_path, ["status.json"])
     with pytest.raises(ValueError, match="no record"):
         rerun_commands(tmp_path, ["success_*"])
+
+
+def test_rerun_judges_a_record_by_whether_it_was_saved_not_by_the_exit_code(tmp_path):
+    """`rndf demo` saves its record and exits 1 when one episode of twenty failed."""
+    record = tmp_path / "demo.json"
+    record.write_text("{}")
+    saves_then_fails = [sys.executable, "-c", f"import pathlib, sys; pathlib.Path({str(record)!r}).write_text('{{}}'); sys.exit(1)"]
+    outcomes = rerun([(record, saves_then_fails)], lanes=1, log_dir=tmp_path / "logs")
+    assert outcomes[record] == RerunOutcome(1, True)
