@@ -86,9 +86,32 @@ PAPER = {
 TARGET = {"upright": 95, "arbitrary": 92}
 
 
+def _percent(rate: float) -> str:
+    """95.5 over 200 trials stays 95.5, not a rounded 96."""
+    return f"{100 * rate:.1f}".removesuffix(".0")
+
+
+def _pooled(cell: dict | None, figures: dict, path: Path) -> dict:
+    """A cell's figures with one more record's: over another seed its trials add to the cell's."""
+    seed = figures.get("seed", 0)
+    if cell is None:
+        return {**figures, "seeds": [seed], "records": [path.name]}
+    if seed in cell["seeds"]:
+        raise ValueError(f"{path.name} measures the same cell over the same seed ({seed}) as {', '.join(cell['records'])}")
+    trials = cell["trials"] + figures["trials"]
+    successes = round(cell["success_rate"] * cell["trials"]) + round(figures["success_rate"] * figures["trials"])
+    return {
+        **cell,
+        "trials": trials,
+        "success_rate": successes / trials,
+        "seeds": [*cell["seeds"], seed],
+        "records": [*cell["records"], path.name],
+    }
+
+
 def success_cells(results_dir: Path) -> dict[tuple[str, str], dict[str, dict]]:
     """(task, setting) -> column ("rndf", "rndf no_ebm", "patch_match", "rndf 1 cam", ...) -> figures,
-    from every `rndf eval --save` record."""
+    from every `rndf eval --save` record, a cell's records over several seeds pooled."""
     cells: dict[tuple[str, str], dict[str, dict]] = {}
     for path in sorted(results_dir.glob("success_*.json")):
         f = json.loads(path.read_text())["figures"]
@@ -99,7 +122,8 @@ def success_cells(results_dir: Path) -> dict[tuple[str, str], dict[str, dict]]:
             column += f" {f['cameras']} cam"
         if f.get("objects", "procedural") != "procedural":
             column += " real objects"
-        cells.setdefault((f["task"], f["setting"]), {})[column] = f
+        columns = cells.setdefault((f["task"], f["setting"]), {})
+        columns[column] = _pooled(columns.get(column), f, path)
     return cells
 
 
@@ -112,12 +136,13 @@ def success_table(results_dir: Path) -> str:
     head = ["task", "setting", *[f"{c} (ours)" for c in ours], *[f"{p} (paper)" for p in paper], "target"]
     lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
     for (task, setting), cols in sorted(cells.items()):
-        mine = [f"{100 * cols[c]['success_rate']:.0f} ({cols[c]['trials']})" if c in cols else "" for c in ours]
+        mine = [f"{_percent(cols[c]['success_rate'])} ({cols[c]['trials']})" if c in cols else "" for c in ours]
         theirs = [_fmt(PAPER.get((task, setting), {}).get(p, "")) for p in paper]
         lines.append("| " + " | ".join([task, setting, *mine, *theirs, str(TARGET[setting])]) + " |")
     return (
         "\n## Success table (ours beside the paper's)\n\nSuccess in % (trials in brackets), from every "
-        "`rndf eval --save docs/results/success_*.json` record below; the paper's figures are over 100 trials.\n\n"
+        "`rndf eval --save docs/results/success_*.json` record below, a cell's records over several seeds pooled; "
+        "the paper's figures are over 100 trials.\n\n"
         + "\n".join(lines)
         + "\n"
         + ("\n![success](results/success.png)\n" if (results_dir / "success.png").exists() else "")
@@ -173,7 +198,9 @@ def keypoint_noise_curves(results_dir: Path) -> dict[str, dict[float, dict]]:
         f = json.loads(path.read_text())["figures"]
         plain = f["setting"] == "upright" and f.get("method", "rndf") == "rndf" and f.get("ablation", "none") == "none"
         if plain and f.get("cameras", 4) == 4 and f.get("objects", "procedural") == "procedural":
-            curves.setdefault(f["task"], {})[float(f.get("keypoint_noise", 0.0))] = f
+            curve = curves.setdefault(f["task"], {})
+            noise = float(f.get("keypoint_noise", 0.0))
+            curve[noise] = _pooled(curve.get(noise), f, path)
     return {task: curve for task, curve in curves.items() if len(curve) > 1}
 
 
@@ -186,7 +213,7 @@ def keypoint_noise_table(results_dir: Path) -> str:
     for task, curve in sorted(curves.items()):
         lines.append(
             f"| {task} | "
-            + " | ".join(f"{100 * curve[n]['success_rate']:.0f} ({curve[n]['trials']})" if n in curve else "" for n in levels)
+            + " | ".join(f"{_percent(curve[n]['success_rate'])} ({curve[n]['trials']})" if n in curve else "" for n in levels)
             + " |"
         )
     return (

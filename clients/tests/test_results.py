@@ -48,6 +48,16 @@ def test_keypoint_noise_has_its_own_curve_not_a_success_column(tmp_path):
     assert "![keypoint noise](results/keypoint_noise.png)" in text
 
 
+def test_a_cells_records_over_several_seeds_are_pooled_and_one_seed_twice_is_refused(tmp_path):
+    _cell(tmp_path, "success_a", success_rate=0.9)
+    _cell(tmp_path, "success_a_seed1", success_rate=0.95, seed=1, trials=20)
+    row = next(line for line in render(tmp_path).splitlines() if line.startswith("| bowl_on_mug | upright"))
+    assert "| 93.3 (30) |" in row  # (9 + 19) / 30
+    _cell(tmp_path, "success_a_again", success_rate=0.5)
+    with pytest.raises(ValueError, match=r"success_a_again\.json measures the same cell over the same seed"):
+        render(tmp_path)
+
+
 def test_recordings_are_listed_with_how_to_open_them(tmp_path):
     (tmp_path / "recordings").mkdir()
     (tmp_path / "recordings" / "bowl_on_mug_upright_trial3_failed.rrd").write_bytes(b"rrd")
