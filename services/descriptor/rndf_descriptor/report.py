@@ -99,29 +99,32 @@ def _keypoint_errors(model: NDF, data_dir: Path, category: str, pairs: int) -> l
 
 
 @torch.no_grad()
-def _real_figures(model: NDF, category: str, real_dir: Path, sources: int = 8, seed: int = 0) -> dict:
-    """Clouds of the real meshes rendered as training clouds are; SDF error, and transfer of the
-    point from `sources` procedural test instances to each (with one source, 2 real mugs gave a
-    median of 2 draws; 8 give 16 and the share within 20 mm)."""
+def _real_figures(model: NDF, category: str, real_dir: Path, sources: int = 8, views: int = 4, seed: int = 0) -> dict:
+    """Clouds of the real meshes rendered as training clouds are, `views` renders of each; SDF
+    error, and transfer of the point from `sources` procedural test instances to each render.
+    Both counts matter: over one render of each real object the bottle's median transfer moved
+    from 19 to 28 mm between two draws, so such a figure is mostly the render's luck."""
     from rndf_sim.dataset import make_sample
     from rndf_sim.objects import SPLITS, load_mesh_directory, make_object
 
     rng = np.random.default_rng(seed)
     objs = load_mesh_directory(real_dir / category, category)
     kp = REAL_KEYPOINT[category]
+    procedural = [make_sample(make_object(category, instance), rng) for instance in SPLITS["test"][:sources]]
+    procedural = [(normalize_density(src["points"], model.input_points), src["keypoints"][kp]) for src in procedural]
     sdf_errs, transfer = [], []
     for obj in objs:
-        sample = make_sample(obj, rng)
-        cloud = normalize_density(sample["points"], model.input_points)
-        q = torch.from_numpy(sample["queries"][None])
-        pred = model(torch.from_numpy(cloud[None]), q)[0].numpy()
-        near = np.abs(sample["sdf"]) < 0.005
-        sdf_errs.append(float(np.abs(pred - sample["sdf"])[near].mean() * 1000))
-        truth = sample["keypoints"]["top_centre"]
-        for instance in SPLITS["test"][:sources]:
-            src = make_sample(make_object(category, instance), rng)
-            found = transfer_point(model, normalize_density(src["points"], model.input_points), src["keypoints"][kp], cloud)
-            transfer.append(float(np.linalg.norm(found - truth) * 1000))
+        for _ in range(views):
+            sample = make_sample(obj, rng)
+            cloud = normalize_density(sample["points"], model.input_points)
+            q = torch.from_numpy(sample["queries"][None])
+            pred = model(torch.from_numpy(cloud[None]), q)[0].numpy()
+            near = np.abs(sample["sdf"]) < 0.005
+            sdf_errs.append(float(np.abs(pred - sample["sdf"])[near].mean() * 1000))
+            truth = sample["keypoints"]["top_centre"]
+            for src_cloud, src_point in procedural:
+                found = transfer_point(model, src_cloud, src_point, cloud)
+                transfer.append(float(np.linalg.norm(found - truth) * 1000))
     return {
         "objects": [o.name for o in objs],
         "sdf_l1": float(np.mean(sdf_errs)),
@@ -129,6 +132,7 @@ def _real_figures(model: NDF, category: str, real_dir: Path, sources: int = 8, s
         "keypoint": kp,
         "keypoint_within_20mm": round(float(np.mean(np.array(transfer) < 20)), 3),
         "sources": sources,
+        "views": views,
     }
 
 
