@@ -92,26 +92,21 @@ def _percent(rate: float) -> str:
 
 
 def _pooled(cell: dict | None, figures: dict, path: Path) -> dict:
-    """A cell's figures with one more record's: over another seed its trials add to the cell's."""
+    """A cell's success (success_rate, trials, and the seeds and records behind them) with one
+    more record's: over another seed its trials add to the cell's."""
     seed = figures.get("seed", 0)
     if cell is None:
-        return {**figures, "seeds": [seed], "records": [path.name]}
+        cell = {"success_rate": 0.0, "trials": 0, "seeds": [], "records": []}
     if seed in cell["seeds"]:
         raise ValueError(f"{path.name} measures the same cell over the same seed ({seed}) as {', '.join(cell['records'])}")
     trials = cell["trials"] + figures["trials"]
     successes = round(cell["success_rate"] * cell["trials"]) + round(figures["success_rate"] * figures["trials"])
-    return {
-        **cell,
-        "trials": trials,
-        "success_rate": successes / trials,
-        "seeds": [*cell["seeds"], seed],
-        "records": [*cell["records"], path.name],
-    }
+    return {"success_rate": successes / trials, "trials": trials, "seeds": [*cell["seeds"], seed], "records": [*cell["records"], path.name]}
 
 
 def success_cells(results_dir: Path) -> dict[tuple[str, str], dict[str, dict]]:
-    """(task, setting) -> column ("rndf", "rndf no_ebm", "patch_match", "rndf 1 cam", ...) -> figures,
-    from every `rndf eval --save` record, a cell's records over several seeds pooled."""
+    """(task, setting) -> column ("rndf", "rndf no_ebm", "patch_match", "rndf 1 cam", ...) -> success
+    (`_pooled`), from every `rndf eval --save` record, a cell's records over several seeds pooled."""
     cells: dict[tuple[str, str], dict[str, dict]] = {}
     for path in sorted(results_dir.glob("success_*.json")):
         f = json.loads(path.read_text())["figures"]
@@ -192,7 +187,7 @@ def plot_success(results_dir: Path) -> Path | None:
 
 
 def keypoint_noise_curves(results_dir: Path) -> dict[str, dict[float, dict]]:
-    """task -> keypoint noise (fraction of A's size) -> figures, upright R-NDF; noise 0 is the main cell."""
+    """task -> keypoint noise (fraction of A's size) -> success (`_pooled`), upright R-NDF; noise 0 is the main cell."""
     curves: dict[str, dict[float, dict]] = {}
     for path in sorted(results_dir.glob("success_*.json")):
         f = json.loads(path.read_text())["figures"]

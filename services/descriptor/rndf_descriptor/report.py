@@ -60,19 +60,29 @@ def equivariance_error(model: NDF, points: np.ndarray, seed: int = 0, trials: in
     return float(np.mean(errs))
 
 
+def _descriptor_at(model: NDF, cloud: np.ndarray, point: np.ndarray) -> torch.Tensor:
+    """The descriptor (D,) of `point` on `cloud`."""
+    latent = model.encode(torch.from_numpy(cloud[None].astype(np.float32)))
+    return model.descriptors(latent, torch.from_numpy(point[None, None].astype(np.float32)))[0, 0]
+
+
+def _nearest_by_descriptor(model: NDF, targets: torch.Tensor, dst_cloud: np.ndarray, candidates: int = 4000, seed: int = 0) -> np.ndarray:
+    """For each target descriptor (S, D), the point (S, 3) around dst_cloud nearest to it (L1);
+    dst_cloud's candidates are described once for all targets."""
+    rng = np.random.default_rng(seed)
+    lo, hi = dst_cloud.min(0) - 0.04, dst_cloud.max(0) + 0.04
+    cand = rng.uniform(lo, hi, (candidates, 3)).astype(np.float32)
+    dst = model.encode(torch.from_numpy(dst_cloud[None].astype(np.float32)))
+    desc = torch.cat([model.descriptors(dst, c[None])[0] for c in torch.from_numpy(cand).split(1000)])
+    return np.stack([cand[int((desc - target).abs().sum(-1).argmin())] for target in targets])
+
+
 @torch.no_grad()
 def transfer_point(
     model: NDF, src_cloud: np.ndarray, src_point: np.ndarray, dst_cloud: np.ndarray, candidates: int = 4000, seed: int = 0
 ) -> np.ndarray:
     """The point around dst_cloud whose descriptor is nearest (L1) to src_point's on src_cloud."""
-    rng = np.random.default_rng(seed)
-    src = model.encode(torch.from_numpy(src_cloud[None].astype(np.float32)))
-    target = model.descriptors(src, torch.from_numpy(src_point[None, None].astype(np.float32)))[0, 0]
-    lo, hi = dst_cloud.min(0) - 0.04, dst_cloud.max(0) + 0.04
-    cand = rng.uniform(lo, hi, (candidates, 3)).astype(np.float32)
-    dst = model.encode(torch.from_numpy(dst_cloud[None].astype(np.float32)))
-    desc = torch.cat([model.descriptors(dst, c[None])[0] for c in torch.from_numpy(cand).split(1000)])
-    return cand[int((desc - target).abs().sum(-1).argmin())]
+    return _nearest_by_descriptor(model, _descriptor_at(model, src_cloud, src_point)[None], dst_cloud, candidates, seed)[0]
 
 
 def _keypoint_errors(model: NDF, data_dir: Path, category: str, pairs: int) -> list[float]:
@@ -110,8 +120,10 @@ def _real_figures(model: NDF, category: str, real_dir: Path, sources: int = 8, v
     rng = np.random.default_rng(seed)
     objs = load_mesh_directory(real_dir / category, category)
     kp = REAL_KEYPOINT[category]
-    procedural = [make_sample(make_object(category, instance), rng) for instance in SPLITS["test"][:sources]]
-    procedural = [(normalize_density(src["points"], model.input_points), src["keypoints"][kp]) for src in procedural]
+    targets = []  # the point's descriptor on each procedural source, computed once for every render
+    for instance in SPLITS["test"][:sources]:
+        src = make_sample(make_object(category, instance), rng)
+        targets.append(_descriptor_at(model, normalize_density(src["points"], model.input_points), src["keypoints"][kp]))
     sdf_errs, transfer = [], []
     for obj in objs:
         for _ in range(views):
@@ -122,9 +134,8 @@ def _real_figures(model: NDF, category: str, real_dir: Path, sources: int = 8, v
             near = np.abs(sample["sdf"]) < 0.005
             sdf_errs.append(float(np.abs(pred - sample["sdf"])[near].mean() * 1000))
             truth = sample["keypoints"]["top_centre"]
-            for src_cloud, src_point in procedural:
-                found = transfer_point(model, src_cloud, src_point, cloud)
-                transfer.append(float(np.linalg.norm(found - truth) * 1000))
+            found = _nearest_by_descriptor(model, torch.stack(targets), cloud)
+            transfer += (np.linalg.norm(found - truth, axis=1) * 1000).tolist()
     return {
         "objects": [o.name for o in objs],
         "sdf_l1": float(np.mean(sdf_errs)),
