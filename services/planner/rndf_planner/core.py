@@ -106,11 +106,11 @@ class PlannerCore:
                         )
                     )
                 try:
-                    found = plan_path(scene, q, goal, self.cfg.plan_timeout_s)
+                    found = plan_path(scene, q, goal, self.cfg.plan_timeout_s, self.cfg.plan_iterations)
                 except InvalidArgument as exc:
                     raise NotFound(f"waypoints[{k}]: {exc.message}") from None
                 if found is None:
-                    raise NotFound(f"waypoints[{k}]: no collision-free path found in {self.cfg.plan_timeout_s:.0f} s")
+                    raise NotFound(f"waypoints[{k}]: no collision-free path found in {self.cfg.plan_iterations} planner iterations")
                 segment = found[1:]
             path += segment
             widths += [width] * len(segment)

@@ -10,6 +10,7 @@ A straight joint-space segment is tried first; OMPL is asked only when it collid
 from __future__ import annotations
 
 import functools
+import hashlib
 import itertools
 import logging
 
@@ -30,10 +31,10 @@ logging.getLogger("toppra").setLevel(logging.WARNING)
 ACCELERATION_LIMIT = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
 
 
-# the largest joint move between two checks of the arm along a motion (OMPL: 1 % of the space's
-# ~15 rad extent between checks)
-FREE_CHECK_STEP_RAD = 0.05
-FREE_OMPL_RESOLUTION = 0.01
+# the largest joint move between two checks of the arm along a motion (OMPL's own check steps by a
+# fraction of the space's ~15 rad extent: 1 % of it let a shortcut through a thin wall, and 0.05
+# rad let the arm graze one between two checks)
+FREE_CHECK_STEP_RAD = 0.025
 # a carried point keeps this far from every obstacle point, and this far above the table
 CARRIED_CLEARANCE_M = 0.005
 CARRIED_TABLE_CLEARANCE_M = 0.003
@@ -140,16 +141,38 @@ def _coarse_first(n: int) -> list[int]:
     return order
 
 
-PLANNER_SEED = 1
+# RRTConnect's iterations and the simplifier's passes are bounded by count, not by the clock, so
+# a loaded machine plans the same path as an idle one; the clock only guards against a hang
+# (a walled-in carry took about 2,100 iterations, 1.3 s idle; a simplification converged in 60 checks)
+PLAN_ITERATIONS = 8000
+SIMPLIFY_ITERATIONS = 1000
 
 
-@functools.cache
-def _seed_once() -> None:
-    """OMPL's sampling is seeded once per process (it refuses later reseeding), so the same
-    sequence of plans gives the same paths: a planning test cannot pass or fail by chance."""
+def _seeded(seed: int) -> None:
+    """OMPL's samplers draw their seeds from one process-wide generator: reset it before each
+    plan, so a plan is a function of its request alone, whatever was planned before it. (OMPL
+    logs that reseeding is late; the paths repeat all the same, see the planner's tests.)"""
     from ompl import util as ou
 
-    ou.RNG.setSeed(PLANNER_SEED)
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    ou.RNG.setSeed(seed)
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)
+
+
+def _request_seed(*arrays: np.ndarray) -> int:
+    """A seed from a plan's own inputs (OMPL refuses 0)."""
+    digest = hashlib.sha1(b"".join(np.ascontiguousarray(a, np.float64).tobytes() for a in arrays)).digest()
+    return 1 + int.from_bytes(digest[:4], "little") % (2**31 - 2)
+
+
+def _bounded(iterations: int, wall_s: float):
+    """Stop after `iterations` checks of the condition, or at `wall_s` as a guard."""
+    from ompl import base as ob
+
+    checks = itertools.count()
+    return ob.plannerOrTerminationCondition(
+        ob.PlannerTerminationCondition(lambda: next(checks) >= iterations), ob.timedPlannerTerminationCondition(wall_s)
+    )
 
 
 def _q(state) -> np.ndarray:
@@ -162,7 +185,7 @@ def _segment_validator() -> type:
 
     class SegmentValidator(ob.MotionValidator):
         """OMPL's motion check, as `Scene.segment_valid`: OMPL's own checks states at fixed
-        steps, too far apart for a carried object (see `Scene`)."""
+        steps, too far apart for a thin wall or a carried object (see `Scene`)."""
 
         def __init__(self, info, scene: Scene) -> None:
             super().__init__(info)
@@ -174,8 +197,11 @@ def _segment_validator() -> type:
     return SegmentValidator
 
 
-def plan_path(scene: Scene, start: np.ndarray, goal: np.ndarray, timeout_s: float = 2.0) -> list[np.ndarray] | None:
-    """Waypoints from start to goal (inclusive), or None when no path was found in time.
+def plan_path(
+    scene: Scene, start: np.ndarray, goal: np.ndarray, timeout_s: float = 30.0, iterations: int = PLAN_ITERATIONS
+) -> list[np.ndarray] | None:
+    """Waypoints from start to goal (inclusive), or None when none was found in `iterations` of
+    RRTConnect (`timeout_s`: a guard only). The same scene, start and goal give the same path.
     A start or goal in collision is an InvalidArgument naming which."""
     for name, q in (("start", start), ("goal", goal)):
         if not scene.valid(q):
@@ -184,10 +210,8 @@ def plan_path(scene: Scene, start: np.ndarray, goal: np.ndarray, timeout_s: floa
         return [start, goal]
     from ompl import base as ob
     from ompl import geometric as og
-    from ompl import util as ou
 
-    ou.setLogLevel(ou.LogLevel.LOG_WARN)
-    _seed_once()
+    _seeded(_request_seed(start, goal, scene.obstacles, *(() if scene.carried is None else (scene.carried,))))
     space = ob.RealVectorStateSpace(7)
     bounds = ob.RealVectorBounds(7)
     for i, (lo, hi) in enumerate(zip(scene.robot.lower, scene.robot.upper, strict=True)):
@@ -198,20 +222,26 @@ def plan_path(scene: Scene, start: np.ndarray, goal: np.ndarray, timeout_s: floa
     sp = setup.getStateSpace()  # states must come from the setup's own space (OMPL 2 bindings)
     setup.setStateValidityChecker(lambda s: bool(scene.valid(_q(s))))
     info = setup.getSpaceInformation()
-    info.setStateValidityCheckingResolution(FREE_OMPL_RESOLUTION)
-    if scene.carried is not None:
-        validator = _segment_validator()(info, scene)  # held here for as long as OMPL uses it
-        info.setMotionValidator(validator)
+    # every motion OMPL keeps is checked as `Scene.segment_valid` checks a path: OMPL's own steps
+    # (a fraction of the whole joint space's extent) passed a shortcut through a thin wall
+    validator = _segment_validator()(info, scene)  # held here for as long as OMPL uses it
+    info.setMotionValidator(validator)
     a, b = sp.allocState(), sp.allocState()
     for i in range(7):
         a[i], b[i] = float(start[i]), float(goal[i])
     setup.setStartAndGoalStates(a, b)
     setup.setPlanner(og.RRTConnect(setup.getSpaceInformation()))
-    if not setup.solve(timeout_s) or not setup.haveExactSolutionPath():
+    if not setup.solve(_bounded(iterations, timeout_s)) or not setup.haveExactSolutionPath():
         return None
-    setup.simplifySolution(timeout_s)  # unbounded, some carries' plans took 22-48 s in all
     path = setup.getSolutionPath()
+    # bounded: unbounded, some carries' plans took 22-48 s in all
+    setup.getPathSimplifier().simplify(path, _bounded(SIMPLIFY_ITERATIONS, timeout_s))
     return [_q(path.getState(k)) for k in range(path.getStateCount())]
+
+
+# the timed spline keeps within this of the straight segments between its knots (at their middles)
+SPLINE_TOLERANCE_RAD = 0.003
+KNOT_STEPS_RAD = (0.1, 0.05, 0.025, 0.0125)
 
 
 def time_path(robot: Panda, waypoints: list[np.ndarray], speed: float = 0.5, dt: float = 1 / 60) -> tuple[np.ndarray, np.ndarray]:
@@ -221,14 +251,19 @@ def time_path(robot: Panda, waypoints: list[np.ndarray], speed: float = 0.5, dt:
     qs = qs[keep]  # a spline needs strictly increasing knots: drop repeated configurations
     if len(qs) == 1:
         return np.array([0.0]), qs[:1]
-    # a knot per small joint step keeps the spline close to the collision-checked segments
-    dense = [qs[0]]
-    for a, b in itertools.pairwise(qs):
-        n = max(1, int(np.ceil(np.abs(b - a).max() / 0.1)))
-        dense += [a + (b - a) * s for s in np.linspace(0, 1, n + 1)[1:]]
-    dense = np.asarray(dense)
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
-    path = ta.SplineInterpolator(s / s[-1], dense)
+    # a knot per small joint step keeps the spline close to the collision-checked segments; where
+    # it still bows away from them between knots (it cut a corner of a wall by 1.7 cm), finer knots
+    for knot_step in KNOT_STEPS_RAD:
+        dense = [qs[0]]
+        for a, b in itertools.pairwise(qs):
+            n = max(1, int(np.ceil(np.abs(b - a).max() / knot_step)))
+            dense += [a + (b - a) * s for s in np.linspace(0, 1, n + 1)[1:]]
+        dense = np.asarray(dense)
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
+        path = ta.SplineInterpolator(s / s[-1], dense)
+        between = (s[1:] + s[:-1]) / (2 * s[-1])
+        if np.abs(path(between) - (dense[1:] + dense[:-1]) / 2).max() <= SPLINE_TOLERANCE_RAD:
+            break
     vlim = np.column_stack([-robot.velocity_limit, robot.velocity_limit]) * speed
     alim = np.column_stack([-ACCELERATION_LIMIT, ACCELERATION_LIMIT]) * speed
     algo = ta_algo.TOPPRA(

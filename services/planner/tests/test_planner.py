@@ -16,9 +16,7 @@ from rndf_protocol.messages import PlanRequest, Pose
 
 @pytest.fixture(scope="module")
 def core():
-    # the planner's budget is wall-clock: these tests judge the paths, so a loaded machine (CPU
-    # starved, one walled-in carry took over 3 s) must not turn a path into NOT_FOUND
-    return PlannerCore(PlannerConfig(plan_timeout_s=20.0))
+    return PlannerCore(PlannerConfig())
 
 
 def _down(x: float, y: float, z: float) -> Pose:
@@ -152,9 +150,9 @@ def test_a_start_just_past_a_limit_is_planned_from_within_it(core):
 
 
 def test_a_carried_object_is_checked_between_the_arms_checks(core):
-    """The arm swings its base joint by 0.2 rad holding a point 10 cm below the hand; a peg-thin
+    """The arm swings its base joint by 0.2 rad holding a point on a 30 cm lever from the hand; a peg-thin
     cluster of obstacle points lies on that point's arc half-way between two of the arm's
-    checks 0.05 rad apart: both of those configurations are clear, the motion is not. Moved
+    checks FREE_CHECK_STEP_RAD apart: both of those configurations are clear, the motion is not. Moved
     off the arc by 2 cm, the same peg leaves the motion clear."""
     from rndf_planner.planning import FREE_CHECK_STEP_RAD
     from rndf_protocol.messages import transform_points
@@ -162,14 +160,29 @@ def test_a_carried_object_is_checked_between_the_arms_checks(core):
     start = np.asarray(HOME, float)
     goal = start.copy()
     goal[0] += 0.2
-    held = np.array([[0.0, 0.0, 0.1]])  # in the tool frame: ahead of the fingers
+    held = np.array([[0.3, 0.0, 0.1]])  # in the tool frame: ahead of the fingers and 30 cm out (a long lever)
     between = start.copy()
-    between[0] += 1.5 * FREE_CHECK_STEP_RAD  # half-way between the arm's checks at 0.05 and 0.1 rad
+    between[0] += 1.5 * FREE_CHECK_STEP_RAD  # half-way between two of the arm's checks
     at = transform_points(core.robot.fk(between), held)[0]
     peg = at + np.linspace(-0.005, 0.005, 5)[:, None] * [0.0, 0.0, 1.0]
     scene = Scene(core.robot, peg, core.cfg.table_height, carried=held)
-    checks = [start + (goal - start) * s for s in np.linspace(0, 1, 5)]
+    checks = [start + (goal - start) * s for s in np.linspace(0, 1, round(0.2 / FREE_CHECK_STEP_RAD) + 1)]
     assert all(scene.valid(q) for q in checks), "every one of the arm's checks is clear of the peg"
     assert not scene.segment_valid(start, goal)
     aside = Scene(core.robot, peg + [0.0, 0.0, 0.02], core.cfg.table_height, carried=held)
     assert aside.segment_valid(start, goal), "2 cm off the arc, the peg is passed"
+
+
+def test_the_same_request_plans_the_same_path_whatever_was_planned_before(core):
+    """OMPL's sampling is reseeded from each request: a plan around a wall repeats to the bit,
+    after other plans in the same process too (a demo's episode must not depend on the ones
+    before it), and its budget is counted in iterations, not seconds."""
+    ys, zs, xs = np.linspace(-0.05, 0.05, 15)[::7], np.linspace(0.63, 1.05, 30), np.linspace(0.35, 0.7, 30)
+    wall = np.array([[x, y, z] for x in xs for y in ys for z in zs])
+    start = core.robot.ik(_down(0.5, 0.25, 0.8).matrix, [HOME])
+    request = PlanRequest(start, [_down(0.5, -0.25, 0.8)], obstacles=wall)
+    first = core.plan(request).trajectory
+    core.plan(PlanRequest(start, [_down(0.45, -0.2, 0.85)], obstacles=wall))  # another plan in between
+    again = core.plan(request).trajectory
+    np.testing.assert_array_equal(first.positions, again.positions)
+    assert len(first.times) > 2 and not Scene(core.robot, wall, core.cfg.table_height).segment_valid(start, first.positions[-1])

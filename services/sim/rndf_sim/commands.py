@@ -30,6 +30,7 @@ def _dataset(args: argparse.Namespace) -> int:
         procedural=not args.meshes_only,
         split=args.split,
         seed=args.seed,
+        family=args.family,
     )
     start = time.time()
     generate(spec, workers=args.workers)
@@ -319,6 +320,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     ds.add_argument("--meshes-only", action="store_true", help="use only --meshes, no procedural instances")
     ds.add_argument("--workers", type=int, default=2)
     ds.add_argument("--seed", type=int, default=0)
+    ds.add_argument(
+        "--family",
+        default="ours",
+        help="procedural family: ours (default), e.g. rack's paper:easy|paper:medium|paper:hard|real, or wide (all mixed)",
+    )
     ds.add_argument("--save", default=None, help="save the rate for `rndf results`")
     ds.set_defaults(func=_dataset)
     ob = sub.add_parser("objects", help="draw the contact sheet of procedural instances")

@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from rndf_sim.cameras import CameraIntrinsics, look_at, pixel_window, raycast_points
-from rndf_sim.objects import CATEGORIES, SPLITS, ObjectInstance, load_mesh_directory, make_object
+from rndf_sim.objects import CATEGORIES, SPLITS, ObjectInstance, families, load_mesh_directory, make_object
 
 RAW_POINTS = 2048
 SDF_QUERIES = 2048
@@ -41,6 +41,7 @@ class DatasetSpec:
     procedural: bool = True
     split: str = "train"
     seed: int = 0
+    family: str = "ours"  # the procedural family drawn from (`rndf_sim.objects.families`)
 
     def __post_init__(self) -> None:
         if self.category not in CATEGORIES:
@@ -49,6 +50,8 @@ class DatasetSpec:
             raise ValueError(f"samples: must be positive, got {self.samples}")
         if self.split not in SPLITS:
             raise ValueError(f"split: unknown {self.split!r}; known: {', '.join(SPLITS)}")
+        if self.family not in families(self.category):
+            raise ValueError(f"family: {self.category} has no family {self.family!r}; known: {', '.join(families(self.category))}")
         if not self.procedural and self.mesh_dir is None:
             raise ValueError("mesh_dir: required when procedural objects are switched off")
 
@@ -143,7 +146,7 @@ def _user_meshes(spec: DatasetSpec) -> list[ObjectInstance]:
 def _instance(spec: DatasetSpec, source: tuple[str, int]) -> ObjectInstance:
     kind, index = source
     if kind == "procedural":
-        return make_object(spec.category, index)
+        return make_object(spec.category, index, spec.family)
     return _user_meshes(spec)[index]
 
 
@@ -183,6 +186,7 @@ def generate(spec: DatasetSpec, workers: int = 2) -> list[Path]:
         "seed": spec.seed,
         "mesh_dir": str(spec.mesh_dir) if spec.mesh_dir else None,
         "procedural": spec.procedural,
+        "family": spec.family,
     }
     (folder / "spec.json").write_text(json.dumps(meta))
     ctx = mp.get_context("spawn")

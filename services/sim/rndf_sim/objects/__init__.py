@@ -75,11 +75,33 @@ def _check_category(category: str) -> int:
     return CATEGORIES.index(category)
 
 
-def make_object(category: str, instance_id: int) -> ObjectInstance:
-    """The procedural instance `instance_id` of `category` (same id, same object, every time)."""
+def families(category: str) -> tuple[str, ...]:
+    """The procedural families of `category`: "ours" (the default), its others, and "wide" (all mixed)."""
+    others = tuple(_procedural.FAMILIES.get(category, {}))
+    return ("ours", *others, "wide") if others else ("ours",)
+
+
+def _family_of(index: int, instance_id: int, family: str) -> str:
+    """`family`, or for "wide" the family instance `instance_id` is drawn from (all equally likely)."""
+    if family != "wide":
+        return family
+    members = families(CATEGORIES[index])[:-1]
+    return members[int(np.random.default_rng([index, int(instance_id), 20261214, 0]).integers(len(members)))]
+
+
+def make_object(category: str, instance_id: int, family: str = "ours") -> ObjectInstance:
+    """The procedural instance `instance_id` of `category` from `family` (same id, family: same
+    object, every time; see `families`)."""
     index = _check_category(category)
-    rng = np.random.default_rng([index, int(instance_id), 20261214])
-    solid = _procedural.BUILDERS[category](rng)
+    if family not in families(category):
+        raise ValueError(f"family: {category} has no family {family!r}; known: {', '.join(families(category))}")
+    family = _family_of(index, instance_id, family)
+    if family == "ours":
+        rng = np.random.default_rng([index, int(instance_id), 20261214])
+        solid = _procedural.BUILDERS[category](rng)
+    else:
+        rng = np.random.default_rng([index, int(instance_id), 20261214, 1 + families(category).index(family)])
+        solid = _procedural.FAMILIES[category][family](rng)
     bbox = np.asarray(solid.manifold.bounding_box()).reshape(2, 3)
     warp = _procedural.random_warp(rng, float(np.linalg.norm(bbox[1] - bbox[0])))
     # refine first so the warp bends flat faces instead of only moving their corners
@@ -102,7 +124,12 @@ def make_object(category: str, instance_id: int) -> ObjectInstance:
         return [trimesh.convex.convex_hull(points + shift) for points in warped]
 
     return ObjectInstance(
-        category, f"{category}_{instance_id}", mesh, keypoints, axes, make_convex_parts=convex_parts if solid.convex_parts else None
+        category,
+        f"{category}_{instance_id}" if family == "ours" else f"{category}_{family.replace(':', '-')}_{instance_id}",
+        mesh,
+        keypoints,
+        axes,
+        make_convex_parts=convex_parts if solid.convex_parts else None,
     )
 
 
@@ -113,6 +140,7 @@ __all__ = [
     "CONVEX_PARTS_VERSION",
     "SPLITS",
     "ObjectInstance",
+    "families",
     "load_mesh_directory",
     "load_mesh_object",
     "make_object",

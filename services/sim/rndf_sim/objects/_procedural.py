@@ -9,7 +9,9 @@ random length/height/elevation, and a random smooth warp plus anisotropic scalin
 
 from __future__ import annotations
 
+import functools
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import manifold3d as mf
@@ -250,34 +252,126 @@ def bottle(rng: np.random.Generator) -> Solid:
     )
 
 
-def rack(rng: np.random.Generator) -> Solid:
-    base_h = rng.uniform(0.01, 0.02)
-    post_h = rng.uniform(0.2, 0.3)
-    post_r = rng.uniform(0.008, 0.014)
-    if rng.random() < 0.5:
-        base = mf.Manifold.cylinder(base_h, rng.uniform(0.06, 0.09), circular_segments=SEGMENTS)
-    else:
-        w = rng.uniform(0.12, 0.17)
-        base = mf.Manifold.cube([w, w * rng.uniform(0.8, 1.2), base_h], center=True).translate([0, 0, base_h / 2])
-    parts = [base, mf.Manifold.cylinder(post_h, post_r, circular_segments=24)]
+@dataclass(frozen=True)
+class Peg:
+    """A straight peg of `radius` from `root` (on the post's axis or its surface) along unit `direction`."""
+
+    root: np.ndarray
+    direction: np.ndarray
+    length: float
+    radius: float
+
+
+def _rack_solid(post_h: float, post_r: float, pegs: list[Peg], base: mf.Manifold | None = None, square_post: bool = False) -> Solid:
+    """A rack from drawn dimensions: an optional base, a round or square-section post, straight pegs."""
+    post = (
+        mf.Manifold.cube([2 * post_r, 2 * post_r, post_h], center=True).translate([0, 0, post_h / 2])
+        if square_post
+        else mf.Manifold.cylinder(post_h, post_r, circular_segments=24)
+    )
+    parts = [post] if base is None else [base, post]
     convex_parts = [piece for part in parts for piece in _cells(part)]
     keypoints: dict[str, np.ndarray] = {"base_centre": np.zeros(3), "post_top": np.array([0, 0, post_h])}
     axes: dict[str, tuple[np.ndarray, np.ndarray]] = {"up": (np.zeros(3), np.array([0, 0, post_h]))}
+    for k, peg in enumerate(pegs):
+        tip = peg.root + peg.length * peg.direction
+        radii = (peg.radius, peg.radius, peg.radius)
+        parts.append(_tube(np.linspace(peg.root, tip, 2), radii))
+        convex_parts += _tube_links(np.linspace(peg.root, tip, int(np.ceil(peg.length / CONVEX_PIECE_M)) + 1), radii)
+        keypoints[f"peg{k}_tip"] = tip
+        keypoints[f"peg{k}_mid"] = peg.root + 0.6 * peg.length * peg.direction
+        axes[f"peg{k}"] = (peg.root, tip)
+    return Solid(mf.Manifold.batch_boolean(parts, mf.OpType.Add), keypoints=keypoints, axes=axes, convex_parts=convex_parts)
+
+
+def _direction(elevation: float, yaw: float) -> np.ndarray:
+    """The unit vector `elevation` radians above horizontal, `yaw` about +z."""
+    return np.array([np.cos(elevation) * np.cos(yaw), np.cos(elevation) * np.sin(yaw), np.sin(elevation)])
+
+
+def _plate(rng: np.random.Generator, disc_radius: tuple[float, float], square_side: tuple[float, float], thickness: float) -> mf.Manifold:
+    """A round or square base plate of `thickness`, centred under the post."""
+    if rng.random() < 0.5:
+        return mf.Manifold.cylinder(thickness, rng.uniform(*disc_radius), circular_segments=SEGMENTS)
+    side = rng.uniform(*square_side)
+    return mf.Manifold.cube([side, side * rng.uniform(0.8, 1.2), thickness], center=True).translate([0, 0, thickness / 2])
+
+
+def rack(rng: np.random.Generator) -> Solid:
+    """rndf's own racks: a thin post on a base, 1-3 thin pegs rooted high, 15-40 deg above horizontal."""
+    base_h = rng.uniform(0.01, 0.02)
+    post_h = rng.uniform(0.2, 0.3)
+    post_r = rng.uniform(0.008, 0.014)
+    base = _plate(rng, (0.06, 0.09), (0.12, 0.17), base_h)
     n_pegs = int(rng.integers(1, 4))
     azimuths = [0.0] + list(rng.uniform(0.6, 1.4, n_pegs - 1) * np.pi * np.array([1, -1])[: n_pegs - 1])
-    for k, azimuth in enumerate(azimuths):
+    pegs = []
+    for azimuth in azimuths:
         length = rng.uniform(0.08, 0.12)
-        peg_r = rng.uniform(0.004, 0.007)
+        radius = rng.uniform(0.004, 0.007)
         elevation = np.deg2rad(rng.uniform(15, 40))
         root = np.array([0.0, 0.0, rng.uniform(0.55, 0.85) * post_h])
-        direction = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
-        tip = root + length * direction
-        parts.append(_tube(np.linspace(root, tip, 2), (peg_r, peg_r, peg_r)))
-        convex_parts += _tube_links(np.linspace(root, tip, int(np.ceil(length / CONVEX_PIECE_M)) + 1), (peg_r, peg_r, peg_r))
-        keypoints[f"peg{k}_tip"] = tip
-        keypoints[f"peg{k}_mid"] = root + 0.6 * length * direction
-        axes[f"peg{k}"] = (root, tip)
-    return Solid(mf.Manifold.batch_boolean(parts, mf.OpType.Add), keypoints=keypoints, axes=axes, convex_parts=convex_parts)
+        pegs.append(Peg(root, _direction(elevation, azimuth), length, radius))
+    return _rack_solid(post_h, post_r, pegs, base)
+
+
+@dataclass(frozen=True)
+class PaperRackRanges:
+    """The R-NDF paper's synthetic-rack ranges (its `syn_rack_cfg`); lengths in metres, angles in degrees."""
+
+    tilt: tuple[float, float]  # peg from vertical
+    yaw: tuple[float, float]
+    root: tuple[float, float]  # peg root along the post, fraction of its height
+    pegs: tuple[int, int]
+    base_probability: float  # a thin disc or square base, else the bare post
+    post_r: tuple[float, float] = (0.0125, 0.025)
+    post_h: tuple[float, float] = (0.2, 0.3)
+    peg_r: tuple[float, float] = (0.00575, 0.0125)
+    peg_len: tuple[float, float] = (0.1, 0.15)
+
+
+PAPER_RACKS: dict[str, PaperRackRanges] = {
+    "easy": PaperRackRanges(tilt=(40, 50), yaw=(0, 0), root=(0.5, 0.6), pegs=(1, 1), base_probability=0.0),
+    "medium": PaperRackRanges(tilt=(25, 70), yaw=(0, 180), root=(0.25, 0.75), pegs=(2, 2), base_probability=0.5),
+    "hard": PaperRackRanges(tilt=(15, 90), yaw=(0, 360), root=(0.1, 0.9), pegs=(1, 3), base_probability=0.5),
+}
+
+
+def paper_rack(rng: np.random.Generator, ranges: PaperRackRanges) -> Solid:
+    """A rack from the paper's ranges: each peg starts on the post's axis and rises outward."""
+    post_h = rng.uniform(*ranges.post_h)
+    post_r = rng.uniform(*ranges.post_r)
+    base = _plate(rng, (0.05, 0.09), (0.07, 0.1), rng.uniform(0.001, 0.004)) if rng.random() < ranges.base_probability else None
+    pegs = [
+        Peg(
+            np.array([0.0, 0.0, rng.uniform(*ranges.root) * post_h]),
+            _direction(np.deg2rad(90 - rng.uniform(*ranges.tilt)), np.deg2rad(rng.uniform(*ranges.yaw))),
+            rng.uniform(*ranges.peg_len),
+            rng.uniform(*ranges.peg_r),
+        )
+        for _ in range(int(rng.integers(ranges.pegs[0], ranges.pegs[1] + 1)))
+    ]
+    return _rack_solid(post_h, post_r, pegs, base)
+
+
+def real_rack(rng: np.random.Generator) -> Solid:
+    """What shop racks look like: posts up to 0.4 m (round or square-section) on a round or square
+    base, either one or two pegs or a mug tree (3-6 pegs around the post at two or three heights)."""
+    post_h = rng.uniform(0.25, 0.4)
+    square_post = rng.random() < 0.4
+    post_r = rng.uniform(0.008, 0.025)
+    base = _plate(rng, (0.06, 0.1), (0.1, 0.18), rng.uniform(0.005, 0.02))
+    tree = rng.random() < 0.5
+    n_pegs = int(rng.integers(3, 7)) if tree else int(rng.integers(1, 3))
+    yaw0 = rng.uniform(0, 2 * np.pi)
+    levels = rng.uniform(0.45, 0.9, int(rng.integers(2, 4)) if tree else 1) * post_h
+    pegs = []
+    for k in range(n_pegs):
+        yaw = yaw0 + 2 * np.pi * k / n_pegs + rng.uniform(-0.2, 0.2)
+        # a tree's pegs leave the post's surface; the post's own radius is then no part of the peg
+        root = np.array([post_r * np.cos(yaw), post_r * np.sin(yaw), levels[k % len(levels)]])
+        pegs.append(Peg(root, _direction(np.deg2rad(90 - rng.uniform(35, 75)), yaw), rng.uniform(0.06, 0.14), rng.uniform(0.004, 0.012)))
+    return _rack_solid(post_h, post_r, pegs, base, square_post)
 
 
 def container(rng: np.random.Generator) -> Solid:
@@ -310,6 +404,14 @@ def container(rng: np.random.Generator) -> Solid:
 
 
 BUILDERS = {"mug": mug, "bowl": bowl, "bottle": bottle, "rack": rack, "container": container}
+# Other families of a category, by name: `make_object(category, id, family=...)`. A category's own
+# builder above is its family "ours"; "wide" (objects/__init__) mixes all of a category's families
+FAMILIES: dict[str, dict[str, Callable[[np.random.Generator], Solid]]] = {
+    "rack": {
+        **{f"paper:{level}": functools.partial(paper_rack, ranges=ranges) for level, ranges in PAPER_RACKS.items()},
+        "real": real_rack,
+    },
+}
 
 
 def random_warp(rng: np.random.Generator, size: float):
