@@ -70,7 +70,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 NOTES = {
-    "ndf": "sdf_l1: mm, queries within 5 mm of the surface; sdf_l1_keypoints: the same within 3 cm of a labelled keypoint (thin parts: pegs, handles); iou: occupancy of the box queries; equivariance_rel_err: relative change of descriptors under a random SE(3) motion of cloud and points; keypoint_transfer_mm: median error of nearest-descriptor transfer of `keypoint` between two test instances in random poses (rack: nearest peg tip). real.*: the scanned meshes in ../shared/real-meshes, rendered like training clouds; real transfer is procedural rim/cap point -> the real mesh's top centre.",
+    "ndf": "sdf_l1: mm, queries within 5 mm of the surface; sdf_l1_keypoints: the same within 3 cm of a labelled keypoint (thin parts: pegs, handles); iou: occupancy of the box queries; equivariance_rel_err: relative change of descriptors under a random SE(3) motion of cloud and points; keypoint_transfer_mm: median error of nearest-descriptor transfer of `keypoint` between two test instances in random poses (rack: nearest peg tip). real.*: the scanned meshes in assets/real-meshes, rendered like training clouds; real transfer is procedural rim/cap point -> the real mesh's top centre.",
     "localize": "Query points (500) around the keypoint of one upright test instance; the other test instance in a uniformly random pose; success: the found pose carries the keypoint within 20 mm of its truth. Timings on this 2-core CPU, single process.",
 }
 
@@ -105,7 +105,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     rep.add_argument("--categories", nargs="+", default=["mug", "rack"], choices=CATEGORIES, help="for localize")
     rep.add_argument("--problems", type=int, default=6, help="for localize")
     rep.add_argument("--data", default="data/ndf")
-    rep.add_argument("--real-meshes", default="../shared/real-meshes")
+    rep.add_argument("--real-meshes", default="assets/real-meshes")
     add_weights_argument(rep, when="for ndf: ")
     rep.add_argument("--samples", type=int, default=64)
     rep.add_argument("--json", action="store_true")

@@ -271,7 +271,7 @@ def test_the_report_transfers_to_each_real_mug_from_every_procedural_source():
     from rndf_descriptor.weights import load_weights
 
     model, _ = load_weights(WEIGHTS_DIR / "ndf_mug.safetensors")
-    real = _real_figures(model, "mug", Path(__file__).resolve().parents[3].parent / "shared" / "real-meshes", sources=2)
+    real = _real_figures(model, "mug", Path(__file__).resolve().parents[3] / "assets" / "real-meshes", sources=2)
     assert real["objects"] == ["blue_cup", "mug"] and real["sources"] == 2
     assert real["sdf_l1"] < 5.0  # the shipped mug completes both scans to within a few mm near their surface
     assert 0.0 <= real["keypoint_within_20mm"] <= 1.0 and real["keypoint_transfer_mm"] < 100.0

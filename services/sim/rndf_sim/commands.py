@@ -46,7 +46,7 @@ def _dataset(args: argparse.Namespace) -> int:
     return 0
 
 
-def _objects(args: argparse.Namespace) -> int:
+def _contact_sheet(args: argparse.Namespace) -> int:
     from rndf_sim.contact_sheet import contact_sheet
 
     print(contact_sheet(Path(args.out), per_category=args.per_category))
@@ -117,18 +117,24 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _objects(args: argparse.Namespace) -> dict | None:
-    """--objects CATEGORY=DIR ...: the user's meshes of those categories replace procedural ones."""
+def _object_sources(args: argparse.Namespace) -> dict | None:
+    """--objects CATEGORY=DIR|FAMILY ...: the user's meshes of those categories, or the test
+    instances of a procedural family (e.g. rack=paper:hard), replace the category's own."""
     if not args.objects:
         return None
-    from rndf_sim.objects import CATEGORIES, load_mesh_directory
+    from rndf_sim.objects import CATEGORIES, families, load_mesh_directory
 
     out = {}
     for item in args.objects:
-        category, _, directory = item.partition("=")
-        if category not in CATEGORIES or not directory:
-            raise SystemExit(f"rndf eval: --objects takes CATEGORY=DIR with CATEGORY one of {', '.join(CATEGORIES)}, got {item!r}")
-        out[category] = load_mesh_directory(directory, category)
+        category, _, source = item.partition("=")
+        if category not in CATEGORIES or not source:
+            raise SystemExit(f"rndf eval: --objects takes CATEGORY=DIR|FAMILY with CATEGORY one of {', '.join(CATEGORIES)}, got {item!r}")
+        if source in families(category):
+            out[category] = source
+        elif Path(source).is_dir():
+            out[category] = load_mesh_directory(source, category)
+        else:
+            raise SystemExit(f"rndf eval: --objects {item}: no folder {source!r}, and {category}'s families are {', '.join(families(category))}")
     return out
 
 
@@ -149,7 +155,7 @@ def _run_eval(args: argparse.Namespace) -> dict:
         raise SystemExit("rndf eval: --keypoint-noise is a fraction >= 0 of A's size, for R-NDF without another ablation")
     if args.in_process:  # development: solver + descriptor cores in this process, no stack
         result = run_trials(
-            args.task, args.setting, args.trials, args.seed, _in_process_solver(args), args.cameras, _objects(args), _record_dir(args)
+            args.task, args.setting, args.trials, args.seed, _in_process_solver(args), args.cameras, _object_sources(args), _record_dir(args)
         )
     else:
         from rndf_protocol import keys
@@ -165,7 +171,7 @@ def _run_eval(args: argparse.Namespace) -> dict:
                 args.seed,
                 lambda req: call(session, keys.verb("solver", "solve"), req, SolveReply, 120.0),
                 args.cameras,
-                _objects(args),
+                _object_sources(args),
                 _record_dir(args),
             )
         finally:
@@ -330,7 +336,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     ob = sub.add_parser("objects", help="draw the contact sheet of procedural instances")
     ob.add_argument("--out", default="docs/objects.png")
     ob.add_argument("--per-category", type=int, default=8)
-    ob.set_defaults(func=_objects)
+    ob.set_defaults(func=_contact_sheet)
     from rndf_sim.task_table import RELATIONS as TASKS
 
     dm = sub.add_parser("demos", help="record demonstrations of a task in the simulated world")
@@ -355,7 +361,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_weights_argument(ev, when="with --in-process: ")
     ev.add_argument("--ablation", default="", choices=["", "no_ebm", "single_demo", "no_alignment"], help="with --in-process")
     ev.add_argument("--keypoint-noise", type=float, default=0.0, help="with --in-process: move x_AB this fraction of A's size")
-    ev.add_argument("--objects", nargs="+", default=[], help="CATEGORY=DIR: your meshes of a category instead of procedural ones")
+    ev.add_argument("--objects", nargs="+", default=[], help="CATEGORY=DIR: your meshes of a category instead of procedural ones; CATEGORY=FAMILY: test instances of a procedural family, e.g. rack=paper:easy|paper:medium|paper:hard|real")
     ev.add_argument("--record-dir", default="", help="Rerun recordings of the first success and the first failure here")
     ev.add_argument("--all", action="store_true", help="every cell of the report (resumable), then success.png and RESULTS.md")
     ev.add_argument("--force", action="store_true", help="with --all: recompute cells that already have a record")

@@ -12,7 +12,7 @@ and B's tilt, before physics: they tell a localisation miss from a near miss.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +69,13 @@ def _record(path: Path, task: str, trial: int, clouds: dict[str, np.ndarray], re
     rec.close()
 
 
+def _instance(category: str, source: Sequence[ObjectInstance] | str, trial: int, rng: np.random.Generator) -> ObjectInstance:
+    """Trial `trial`'s object: a test instance of the family `source` names, or the user's in turn."""
+    if isinstance(source, str):
+        return make_object(category, int(rng.choice(SPLITS["test"])), source)
+    return source[trial % len(source)]
+
+
 def run_trials(
     task: str,
     setting: str,
@@ -76,12 +83,13 @@ def run_trials(
     seed: int,
     solve: SolveFn,
     cameras: int = 4,
-    objects: dict[str, list[ObjectInstance]] | None = None,
+    objects: dict[str, Sequence[ObjectInstance] | str] | None = None,
     record_dir: Path | None = None,
     record_each: int = 1,
 ) -> dict:
-    """`objects`: a user's instances per category (e.g. real scans) used instead of procedural
-    test instances, in turn. `record_dir`: Rerun recordings of the first `record_each` successes
+    """`objects`: per category, a user's instances (e.g. real scans) used instead of procedural
+    test instances, in turn, or the name of a procedural family (`rndf_sim.objects.families`)
+    whose test instances are drawn instead of the category's own. `record_dir`: Rerun recordings of the first `record_each` successes
     and failures (clouds, B where the solver put it, the verdict)."""
     if setting not in ("upright", "arbitrary"):
         raise ValueError(f"setting: must be upright or arbitrary, got {setting!r}")
@@ -92,10 +100,7 @@ def run_trials(
     try:
         for k in tqdm(range(trials), desc=f"eval {task} {setting}"):
             rng = np.random.default_rng([seed, k])
-            A, B = (
-                objects[c][k % len(objects[c])] if objects and c in objects else make_object(c, int(rng.choice(SPLITS["test"])))
-                for c in (rel.category_A, rel.category_B)
-            )
+            A, B = (_instance(c, (objects or {}).get(c, "ours"), k, rng) for c in (rel.category_A, rel.category_B))
             world.clear()
             if setting == "upright":
                 T_A = world.place_upright("A", A, rng, xy=np.array([0.55, 0.18]) + rng.uniform(-0.03, 0.03, 2), fixed=True)

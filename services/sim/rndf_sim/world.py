@@ -124,6 +124,21 @@ def _write_parts(parts: list, path: Path) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
+def stands(obj: ObjectInstance, contact_m: float = 0.002) -> bool:
+    """Whether the object, upright on a table, would stay up: its centre of mass over the hull of
+    what it stands on (its vertices within `contact_m` of its lowest)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    vertices = np.asarray(obj.mesh.vertices)
+    foot = vertices[vertices[:, 2] < vertices[:, 2].min() + contact_m, :2]
+    com = obj.mesh.center_mass if obj.mesh.is_volume else obj.mesh.centroid
+    try:
+        hull = ConvexHull(foot)
+    except QhullError:  # fewer than three points, or all on a line: it stands on an edge
+        return False
+    return bool(np.all(hull.equations[:, :2] @ com[:2] + hull.equations[:, 2] <= 0))
+
+
 class World:
     def __init__(self, with_robot: bool = True, cameras: list[Camera] | None = None) -> None:
         self.client = pb.connect(pb.DIRECT)
@@ -240,6 +255,11 @@ class World:
         T[:3, :3] = Rotation.from_euler("z", rng.uniform(0, 2 * np.pi)).as_matrix()
         xy = WORKSPACE_CENTRE[:2] + rng.uniform(-0.12, 0.12, 2) if xy is None else xy
         T[:3, 3] = [xy[0], xy[1], TABLE_HEIGHT + 0.002]
+        if fixed and not stands(obj):
+            # a rack with no base (the paper's have none half the time) is held standing, as they are
+            T[2, 3] = TABLE_HEIGHT
+            self.add_object(role, obj, T, fixed=True)
+            return T
         self.add_object(role, obj, T)
         self.step(settle_s)
         settled = self.pose(role)

@@ -18,7 +18,7 @@ from rndf_sim.objects import SPLITS, load_mesh_directory, make_object
 from rndf_sim.relations import RELATIONS, final_pose_B, judge, relation
 from rndf_sim.world import World
 
-REAL_MESHES = Path(__file__).resolve().parents[3].parent / "shared" / "real-meshes"
+REAL_MESHES = Path(__file__).resolve().parents[3] / "assets" / "real-meshes"
 
 
 @pytest.fixture(scope="module")

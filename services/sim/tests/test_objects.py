@@ -11,7 +11,7 @@ import trimesh
 
 from rndf_sim.objects import CATEGORIES, SPLITS, load_mesh_directory, load_mesh_object, make_object
 
-REAL_MESHES = Path(__file__).resolve().parents[3].parent / "shared" / "real-meshes"
+REAL_MESHES = Path(__file__).resolve().parents[3] / "assets" / "real-meshes"
 IDS = [0, 7, 1003]
 
 
@@ -91,6 +91,56 @@ def test_mug_handle_hole_is_free_space_a_peg_fits_through():
 def test_rack_peg_tip_is_on_the_peg():
     obj = make_object("rack", 3)
     assert abs(obj.sdf(obj.keypoints["peg0_tip"][None])[0]) < 0.008
+
+
+@pytest.mark.parametrize("level", ["easy", "medium", "hard"])
+def test_paper_racks_keep_within_the_papers_ranges(level):
+    """Before the warp, every drawn rack of a paper set has the paper's post and pegs: pegs from
+    the post's axis, tilted from vertical, rooted along the height, as many as the set says."""
+    from rndf_sim.objects._procedural import PAPER_RACKS, paper_rack
+
+    ranges = PAPER_RACKS[level]
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        solid = paper_rack(rng, ranges)
+        post_h = solid.keypoints["post_top"][2]
+        assert ranges.post_h[0] <= post_h <= ranges.post_h[1]
+        pegs = [name for name in solid.axes if name.startswith("peg")]
+        assert ranges.pegs[0] <= len(pegs) <= ranges.pegs[1]
+        for name in pegs:
+            root, tip = solid.axes[name]
+            assert np.allclose(root[:2], 0.0) and ranges.root[0] - 1e-9 <= root[2] / post_h <= ranges.root[1] + 1e-9
+            length = np.linalg.norm(tip - root)
+            tilt = np.degrees(np.arccos((tip - root)[2] / length))
+            assert ranges.peg_len[0] - 1e-9 <= length <= ranges.peg_len[1] + 1e-9
+            assert ranges.tilt[0] - 1e-6 <= tilt <= ranges.tilt[1] + 1e-6
+
+
+def test_rack_families_are_distinct_seeded_and_named():
+    """Each family is its own object for the same id, the same object every time; "wide" draws
+    every member; rndf's own racks are those of the plain call; an unknown family names the known."""
+    from rndf_sim.objects import families
+
+    names = families("rack")
+    assert names[0] == "ours" and names[-1] == "wide" and {"paper:easy", "paper:medium", "paper:hard", "real"} <= set(names)
+    assert make_object("rack", 1000, "ours").digest == make_object("rack", 1000).digest
+    digests = {family: make_object("rack", 1000, family).digest for family in names[:-1]}
+    assert len(set(digests.values())) == len(digests)
+    assert make_object("rack", 1000, "paper:hard").digest == make_object("rack", 1000, "paper:hard").digest
+    assert make_object("rack", 1000, "paper:hard").name == "rack_paper-hard_1000"
+    drawn = {make_object("rack", i, "wide").name.rsplit("_", 1)[0] for i in range(40)}
+    assert drawn == {"rack", "rack_paper-easy", "rack_paper-medium", "rack_paper-hard", "rack_real"}
+    assert families("mug") == ("ours",)
+    with pytest.raises(ValueError, match="no family 'paper:easy'; known: ours"):
+        make_object("mug", 0, "paper:easy")
+
+
+def test_a_rack_without_a_base_is_known_not_to_stand():
+    from rndf_sim.world import stands
+
+    assert all(stands(make_object("rack", i)) for i in range(5))
+    leaning = next(make_object("rack", i, "paper:easy") for i in range(1000, 1010) if not stands(make_object("rack", i, "paper:easy")))
+    assert "peg0" in leaning.axes
 
 
 def test_unknown_category_is_a_clear_error():
