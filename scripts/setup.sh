@@ -6,7 +6,7 @@ cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python3.11}
 VENV=.venv
 STAMP=$VENV/.rndf-setup
-inputs_hash=$(cat scripts/setup.sh requirements-dev.txt protocol/pyproject.toml clients/pyproject.toml services/*/pyproject.toml | sha256sum | cut -c1-16)
+inputs_hash=$(cat scripts/setup.sh requirements-dev.txt protocol/pyproject.toml clients/pyproject.toml clients/harness/pyproject.toml services/*/pyproject.toml | sha256sum | cut -c1-16)
 if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$inputs_hash" ]; then
   exit 0
 fi
@@ -19,7 +19,7 @@ fi
 "$VENV/bin/python" -m pip install -q --upgrade pip
 "$VENV/bin/python" -m pip install -q torch==2.13.0
 "$VENV/bin/python" -m pip install -q -r requirements-dev.txt \
-  -e protocol -e clients \
+  -e protocol -e clients -e clients/harness \
   -e services/perception -e services/descriptor -e services/solver \
   -e services/grasp -e services/planner -e services/sim
 echo "$inputs_hash" > "$STAMP"

@@ -59,6 +59,36 @@ def test_health_gated_and_dockerfile_entry_exists(name):
         assert (REPO / source).is_dir()
 
 
+def _packages() -> dict[str, tuple[Path, list[str]]]:
+    """Every rndf distribution in the repo: name -> (its folder, the rndf distributions it needs)."""
+    out = {}
+    for pyproject in REPO.glob("**/pyproject.toml"):
+        if ".venv" in pyproject.parts or pyproject.parent == REPO:
+            continue
+        project = tomllib.loads(pyproject.read_text())["project"]
+        needs = [re.split(r"[<>=~ \[]", dep)[0] for dep in project.get("dependencies", [])]
+        out[project["name"]] = (pyproject.parent.relative_to(REPO), [d for d in needs if d.startswith("rndf-")])
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(SERVICES))
+def test_each_image_copies_every_rndf_package_its_service_needs(name):
+    """An image's pip install sees only the folders its Dockerfile copies: every rndf package the
+    service needs, directly or through another, must be one of them (the public index has none)."""
+    packages = _packages()
+    needed, todo = set(), [f"rndf-{name}"]
+    while todo:
+        package = todo.pop()
+        assert package in packages, f"{package} is no package of this repo"
+        if package not in needed:
+            needed.add(package)
+            todo += packages[package][1]
+    copied = set(re.findall(r"^COPY (\S+)", (REPO / COMPOSE["services"][name]["build"]["dockerfile"]).read_text(), re.M))
+    missing = {package for package in needed if str(packages[package][0]) not in copied}
+    assert not missing, f"{name}'s image does not copy {sorted(missing)}"
+    assert "rndf-client" not in needed and "rndf-harness" not in needed, "a service needs no client-side package"
+
+
 def test_torch_only_where_needed():
     for name in SERVICES:
         deps = " ".join(tomllib.loads((REPO / "services" / name / "pyproject.toml").read_text())["project"]["dependencies"])

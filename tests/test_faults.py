@@ -108,7 +108,7 @@ def test_descriptor_killed_during_a_solve(client):
 
 def test_concurrent_clients_get_their_own_replies(stack):
     """What `rndf soak` runs (8 x 50 there): every solve answered, each with its own request id."""
-    from rndf_client.soak import _load
+    from rndf_harness.soak import _load
 
     _, _, demos = load_demos(DEMOS / "bowl_on_mug")
     clouds = {"A": demos[0].cloud_A, "B": demos[0].cloud_B}

@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from rndf_client.results import render, save_record
+from rndf_harness.results import render, save_record
 
 RNDF = str(Path(sys.executable).with_name("rndf"))
 

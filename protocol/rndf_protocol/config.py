@@ -101,7 +101,6 @@ def load_config(cls: type[C], path: str | Path | None = None, env_prefix: str | 
 def load_service_config(cls: type[C], service: str, default_path: Path, argv: list[str] | None = None) -> C:
     """A service's config: `--config PATH` (default: the file shipped beside the service), then
     `RNDF_<SERVICE>_<FIELD>` environment variables; also sets up the structured log."""
-    import argparse
 
     from rndf_protocol.logs import setup_logging
 
@@ -110,12 +109,3 @@ def load_service_config(cls: type[C], service: str, default_path: Path, argv: li
     args = parser.parse_args(argv)
     setup_logging(service)
     return load_config(cls, args.config, env_prefix=f"RNDF_{service}")
-
-
-def add_weights_argument(parser: argparse.ArgumentParser, when: str = "") -> None:
-    """--weights as every command that loads NDF models takes it; `when` qualifies it, e.g. "for ndf: "."""
-    parser.add_argument(
-        "--weights",
-        default="",
-        help=f"{when}an NDF weights file or a folder of them (several joined by ':', the first that names a category serves it) instead of the shipped ones",
-    )

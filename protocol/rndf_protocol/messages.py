@@ -329,7 +329,7 @@ class PlacePose:
     T_B: Pose
     frame: str
     request_id: str
-    stamp: float
+    stamp: float  # seconds since the Unix epoch, when the solve finished
     task_version: str
     model_version: str
     place_pose: Pose | None = None

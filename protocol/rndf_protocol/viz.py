@@ -52,7 +52,10 @@ def recording_from_env(service: str):
     mode = os.environ.get("RNDF_RERUN", "")
     if not mode:
         return None
-    import rerun as rr
+    try:
+        import rerun as rr
+    except ImportError:
+        raise RuntimeError("RNDF_RERUN is set but rerun-sdk is not installed: pip install 'rndf-protocol[viz]'") from None
 
     kind, _, where = mode.partition(":")
     if kind not in ("save", "grpc") or (kind == "save" and not where):

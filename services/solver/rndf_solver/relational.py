@@ -17,7 +17,7 @@ are then refined on the energy (and, optionally, a collision term keeping B's po
 and ranked by it, those close to stage B's best loss first and those that put B through A (by
 A's SDF) after all the others. Last, for a task whose demos hang B by its handle on a peg of A
 (`CompiledTask.hangs`, found when taught), every candidate that puts the handle's hole by a peg
-is squared onto it (hole along the peg, its centre on the peg's axis; `rndf_protocol.pegs`), and
+is squared onto it (hole along the peg, its centre on the peg's axis; `rndf_solver.pegs`), and
 those squared clear of the rest of A, then those squared at all, are ranked first.
 """
 
@@ -44,8 +44,8 @@ from rndf_protocol.messages import (
     pair_version,
     transform_points,
 )
-from rndf_protocol.pegs import handle_hole, squared_on_peg
 from rndf_solver.backend import DescriptorBackend
+from rndf_solver.pegs import handle_hole, squared_on_peg
 from rndf_solver.taskfile import CompiledTask
 
 _STAGES = ThreadPoolExecutor(4, thread_name_prefix="stage-B")  # stage B beside stage A

@@ -39,7 +39,7 @@ class CompiledTask:
     energy_hidden: int = 0
     energy_figures: dict[str, float] = field(default_factory=dict)
     # B hangs by its handle's hole on a peg of A in most demos: the solver seats its solutions
-    # (`rndf_protocol.pegs`), and only then looks for the hole (0.15 s of a bowl's solve otherwise)
+    # (`rndf_solver.pegs`), and only then looks for the hole (0.15 s of a bowl's solve otherwise)
     hangs: bool = False
 
     @property

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rndf_sim.dataset import RAW_POINTS, SDF_QUERIES, DatasetSpec, generate
+from rndf_harness.dataset import RAW_POINTS, SDF_QUERIES, DatasetSpec, generate
 
 
 def test_shards_hold_clouds_and_sdf_in_the_same_frame(tmp_path):

@@ -9,8 +9,8 @@ import torch
 from rndf_descriptor.model import NDFConfig
 from rndf_descriptor.training import TrainConfig, lr_factor, train
 from rndf_descriptor.weights import load_weights
+from rndf_harness.dataset import DatasetSpec, generate
 from rndf_protocol.messages import DescriptorsRequest
-from rndf_sim.dataset import DatasetSpec, generate
 
 SMALL = NDFConfig(edge_channels=8, neighbours=8, hidden=16, encoder_blocks=1, latent=16, decoder_width=32, decoder_blocks=2)
 

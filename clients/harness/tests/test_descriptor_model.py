@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from rndf_descriptor.density import normalize_density
 from rndf_descriptor.model import NDF, NDFConfig, knn_edges
-from rndf_sim.dataset import render_cloud
+from rndf_harness.dataset import render_cloud
 from rndf_sim.objects import make_object
 
 

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from rndf_protocol.config import add_weights_argument
+from rndf_harness.cli_common import add_weights_argument
 
 CATEGORIES = ("mug", "bowl", "bottle", "rack", "container")
 
@@ -36,7 +36,7 @@ def _train(args: argparse.Namespace) -> int:
 
         shutil.copyfile(cfg.run_dir / "loss.png", args.plot)
     if args.save:
-        from rndf_client.results import save_record
+        from rndf_harness.results import save_record
 
         save_record(
             args.save,
@@ -48,7 +48,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from rndf_descriptor.report import localize_benchmark, report
+    from rndf_harness.ndf_report import localize_benchmark, report
 
     if args.model == "localize":
         if args.weights:
@@ -58,7 +58,7 @@ def _report(args: argparse.Namespace) -> int:
         figures = report(Path(args.data), Path(args.real_meshes) if args.real_meshes else None, samples=args.samples, weights=args.weights)
     print(json.dumps(figures, indent=None if args.json else 2))
     if args.save:
-        from rndf_client.results import save_record
+        from rndf_harness.results import save_record
 
         title = (
             f"NDF quality (test instances and real meshes{f', NDF weights {args.weights}' if args.weights else ''})"

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rndf_sim.evaluate import run_trials
+from rndf_harness.evaluate import run_trials
 
 
 def _cpu_ticks() -> tuple[int, int] | None:

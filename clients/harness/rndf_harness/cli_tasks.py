@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from rndf_protocol.config import add_weights_argument
+from rndf_harness.cli_common import add_weights_argument
 
 
 def _local_core(task_dir: str, weights: str = ""):

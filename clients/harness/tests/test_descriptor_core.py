@@ -12,9 +12,9 @@ from scipy.spatial.transform import Rotation
 from rndf_descriptor.core import DescriptorCore
 from rndf_descriptor.localize import LocalizeConfig
 from rndf_descriptor.weights import WEIGHTS_DIR
+from rndf_harness.dataset import render_cloud
 from rndf_protocol import InvalidArgument
 from rndf_protocol.messages import DescriptorsRequest, EncodeRequest, LocalizeRequest, Pose
-from rndf_sim.dataset import render_cloud
 from rndf_sim.objects import CATEGORIES, make_object
 
 
@@ -60,7 +60,7 @@ def test_weights_from_one_file_or_a_folder_serve_every_category_they_name(tmp_pa
 def test_the_localize_benchmark_refuses_weights_it_would_not_use():
     import argparse
 
-    from rndf_descriptor.commands import _report
+    from rndf_harness.cli_models import _report
 
     with pytest.raises(SystemExit, match="--weights is for `ndf`"):
         _report(argparse.Namespace(model="localize", weights="runs/m"))
@@ -69,7 +69,7 @@ def test_the_localize_benchmark_refuses_weights_it_would_not_use():
 def test_a_point_transfers_by_nearest_descriptor_to_where_it_went_on_the_moved_object(core):
     # the report's transfer figures: a mug seen afresh in another pose (its own cloud sample)
     from rndf_descriptor.density import normalize_density
-    from rndf_descriptor.report import transfer_point
+    from rndf_harness.ndf_report import transfer_point
 
     model = core.models["mug"][0]
     obj = make_object("mug", 1003)
@@ -267,8 +267,8 @@ def test_worker_processes_answer_as_the_request_thread_does_and_survive_a_killed
 def test_the_report_transfers_to_each_real_mug_from_every_procedural_source():
     from pathlib import Path
 
-    from rndf_descriptor.report import _real_figures
     from rndf_descriptor.weights import load_weights
+    from rndf_harness.ndf_report import _real_figures
 
     model, _ = load_weights(WEIGHTS_DIR / "ndf_mug.safetensors")
     real = _real_figures(model, "mug", Path(__file__).resolve().parents[3] / "assets" / "real-meshes", sources=2)

@@ -2,19 +2,18 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from rndf_harness.baselines import PatchMatch
 from rndf_protocol import InvalidArgument
 from rndf_protocol.demos import load_demos
 from rndf_protocol.messages import SolveRequest
-from rndf_solver.baselines import PatchMatch
+from rndf_solver.core import SHIPPED_DEMOS
 
-DEMOS = Path(__file__).resolve().parents[1] / "rndf_solver" / "demos"
+DEMOS = SHIPPED_DEMOS
 
 
 def _motion(seed: int) -> np.ndarray:
@@ -51,7 +50,7 @@ def test_patch_match_refuses_missing_clouds_and_no_demos():
 
 def test_pose_regression_learns_from_the_demos_and_returns_a_rigid_pose():
     from rndf_descriptor.core import DescriptorCore
-    from rndf_solver.baselines import PoseRegression
+    from rndf_harness.baselines import PoseRegression
 
     _, cats, demos = load_demos(DEMOS / "bowl_on_mug")
     model = PoseRegression(demos[:2], cats, DescriptorCore(device="cpu"), augmentations=4, steps=300)

@@ -7,20 +7,20 @@ import json
 import time
 from pathlib import Path
 
-from rndf_protocol.config import add_weights_argument
+from rndf_harness.cli_common import add_weights_argument
 
 
 def _emit(figures: dict, save: str | None, title: str, notes: str) -> None:
     """Print the figures; with --save, also keep them as a record for `rndf results`."""
     print(json.dumps(figures))
     if save:
-        from rndf_client.results import save_record
+        from rndf_harness.results import save_record
 
         save_record(save, title, figures, notes)
 
 
 def _dataset(args: argparse.Namespace) -> int:
-    from rndf_sim.dataset import DatasetSpec, generate
+    from rndf_harness.dataset import DatasetSpec, generate
 
     spec = DatasetSpec(
         category=args.category,
@@ -47,14 +47,14 @@ def _dataset(args: argparse.Namespace) -> int:
 
 
 def _contact_sheet(args: argparse.Namespace) -> int:
-    from rndf_sim.contact_sheet import contact_sheet
+    from rndf_harness.contact_sheet import contact_sheet
 
     print(contact_sheet(Path(args.out), per_category=args.per_category))
     return 0
 
 
 def _demos(args: argparse.Namespace) -> int:
-    from rndf_sim.demos import make_demos
+    from rndf_harness.demos import make_demos
 
     paths = make_demos(args.task, args.count, Path(args.out) / args.task, seed=args.seed)
     print(json.dumps({"task": args.task, "demos": len(paths), "out": str(paths[0].parent)}))
@@ -67,13 +67,13 @@ def _in_process_solver(args: argparse.Namespace):
     from rndf_solver.core import SHIPPED_DEMOS
 
     if args.method == "patch_match":
-        from rndf_solver.baselines import PatchMatch
+        from rndf_harness.baselines import PatchMatch
 
         return PatchMatch(load_demos(SHIPPED_DEMOS / args.task)[2]).solve
     from rndf_descriptor.core import DescriptorCore
 
     if args.method == "pose_regression":
-        from rndf_solver.baselines import PoseRegression
+        from rndf_harness.baselines import PoseRegression
 
         _, categories, demos = load_demos(SHIPPED_DEMOS / args.task)
         return PoseRegression(demos, categories, DescriptorCore(args.weights)).solve
@@ -85,7 +85,7 @@ def _in_process_solver(args: argparse.Namespace):
     if args.keypoint_noise > 0 or args.ablation in ("single_demo", "no_alignment"):  # taught afresh from the shipped demos
         import tempfile
 
-        from rndf_sim.evaluate import with_keypoint_noise
+        from rndf_harness.evaluate import with_keypoint_noise
         from rndf_solver.core import SHIPPED_TASKS
         from rndf_solver.relational import teach
         from rndf_solver.taskfile import TaskRegistry, save_task
@@ -134,7 +134,9 @@ def _object_sources(args: argparse.Namespace) -> dict | None:
         elif Path(source).is_dir():
             out[category] = load_mesh_directory(source, category)
         else:
-            raise SystemExit(f"rndf eval: --objects {item}: no folder {source!r}, and {category}'s families are {', '.join(families(category))}")
+            raise SystemExit(
+                f"rndf eval: --objects {item}: no folder {source!r}, and {category}'s families are {', '.join(families(category))}"
+            )
     return out
 
 
@@ -143,7 +145,7 @@ def _record_dir(args: argparse.Namespace) -> Path | None:
 
 
 def _run_eval(args: argparse.Namespace) -> dict:
-    from rndf_sim.evaluate import run_trials
+    from rndf_harness.evaluate import run_trials
 
     if not args.in_process and (args.method != "rndf" or args.ablation or args.keypoint_noise or args.weights):
         raise SystemExit(
@@ -155,7 +157,14 @@ def _run_eval(args: argparse.Namespace) -> dict:
         raise SystemExit("rndf eval: --keypoint-noise is a fraction >= 0 of A's size, for R-NDF without another ablation")
     if args.in_process:  # development: solver + descriptor cores in this process, no stack
         result = run_trials(
-            args.task, args.setting, args.trials, args.seed, _in_process_solver(args), args.cameras, _object_sources(args), _record_dir(args)
+            args.task,
+            args.setting,
+            args.trials,
+            args.seed,
+            _in_process_solver(args),
+            args.cameras,
+            _object_sources(args),
+            _record_dir(args),
         )
     else:
         from rndf_protocol import keys
@@ -193,7 +202,7 @@ def _save_eval(args: argparse.Namespace, result: dict) -> None:
     summary["reasons"] = dict(Counter(o["reason"] for o in result["outcomes"]))
     print(json.dumps(result if args.json else summary), flush=True)
     if args.save:
-        from rndf_client.results import save_record
+        from rndf_harness.results import save_record
 
         qualifiers = [
             args.setting,
@@ -228,7 +237,7 @@ ALL_CELLS = (
 def _eval_all(args: argparse.Namespace) -> int:
     import copy
 
-    from rndf_client.results import write_results
+    from rndf_harness.results import write_results
     from rndf_sim.task_table import RELATIONS
 
     out = Path(args.results_dir)
@@ -263,7 +272,7 @@ def _eval_all(args: argparse.Namespace) -> int:
 
 
 def _grasp_eval(args: argparse.Namespace) -> int:
-    from rndf_sim.grasp_eval import grasp_trials
+    from rndf_harness.grasp_eval import grasp_trials
 
     figures = grasp_trials(args.categories, args.trials, args.seed)
     _emit(
@@ -276,7 +285,7 @@ def _grasp_eval(args: argparse.Namespace) -> int:
 
 
 def _perception_eval(args: argparse.Namespace) -> int:
-    from rndf_sim.perception_eval import perception_trials
+    from rndf_harness.perception_eval import perception_trials
 
     figures = perception_trials(args.trials, args.seed)
     _emit(
@@ -289,11 +298,11 @@ def _perception_eval(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from rndf_sim.bench import bench
+    from rndf_harness.bench import bench
 
     figures = bench(args.task, args.trials, args.seed, args.task_dir, args.device)
     if args.throughput:  # end to end through RelationClient over Zenoh, 1 and 2 descriptor replicas
-        from rndf_client.soak import throughput
+        from rndf_harness.soak import throughput
         from rndf_protocol.demos import load_demos
         from rndf_solver.core import SHIPPED_DEMOS
 
@@ -309,7 +318,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from rndf_sim.demo import demo
+    from rndf_harness.demo import demo
 
     return demo(args.task, args.seed, args.json, args.connect, args.episodes, args.record_dir or None, args.save)
 
@@ -361,7 +370,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_weights_argument(ev, when="with --in-process: ")
     ev.add_argument("--ablation", default="", choices=["", "no_ebm", "single_demo", "no_alignment"], help="with --in-process")
     ev.add_argument("--keypoint-noise", type=float, default=0.0, help="with --in-process: move x_AB this fraction of A's size")
-    ev.add_argument("--objects", nargs="+", default=[], help="CATEGORY=DIR: your meshes of a category instead of procedural ones; CATEGORY=FAMILY: test instances of a procedural family, e.g. rack=paper:easy|paper:medium|paper:hard|real")
+    ev.add_argument(
+        "--objects",
+        nargs="+",
+        default=[],
+        help="CATEGORY=DIR: your meshes of a category instead of procedural ones; CATEGORY=FAMILY: test instances of a procedural family, e.g. rack=paper:easy|paper:medium|paper:hard|real",
+    )
     ev.add_argument("--record-dir", default="", help="Rerun recordings of the first success and the first failure here")
     ev.add_argument("--all", action="store_true", help="every cell of the report (resumable), then success.png and RESULTS.md")
     ev.add_argument("--force", action="store_true", help="with --all: recompute cells that already have a record")

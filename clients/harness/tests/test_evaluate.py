@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from rndf_harness.demos import A_XY, B_XY
+from rndf_harness.evaluate import run_trials, with_keypoint_noise
 from rndf_protocol import InvalidArgument
 from rndf_protocol.messages import Demo, Pose, SolveReply, SolveRequest, transform_points
-from rndf_sim.demos import A_XY, B_XY
-from rndf_sim.evaluate import run_trials, with_keypoint_noise
 from rndf_sim.objects import SPLITS, load_mesh_directory, make_object
 from rndf_sim.relations import RELATIONS, final_pose_B, judge, relation
 from rndf_sim.world import World
@@ -116,7 +116,7 @@ def _post_and_peg(rise_deg: float, root_z: float) -> tuple[np.ndarray, np.ndarra
 
 
 def test_place_approach_backs_off_along_the_peg_for_a_hung_ring():
-    from rndf_sim.demo import clear_approach
+    from rndf_harness.demo import clear_approach
 
     A, _ = _post_and_peg(0.0, 0.2)  # a level peg along +x from the post
     angle = np.linspace(0, 2 * np.pi, 40)
@@ -129,7 +129,7 @@ def test_place_approach_backs_off_along_the_peg_for_a_hung_ring():
 
 def test_place_approach_follows_a_rising_peg():
     """A peg rising at 35 deg: backing off horizontally would catch the handle on it."""
-    from rndf_sim.demo import clear_approach
+    from rndf_harness.demo import clear_approach
 
     A, rise = _post_and_peg(35.0, 0.15)
     angle = np.linspace(0, 2 * np.pi, 40)[:, None]
@@ -143,7 +143,7 @@ def test_a_ring_resting_on_its_peg_backs_off_along_it_though_its_inside_is_unsee
     """A handle hangs in contact with its peg, and the part of it that would catch the peg when
     lifted faces the peg, unseen: lifting looks clear in the clouds, so a hang backs off along
     the peg first, sliding along it in contact."""
-    from rndf_sim.demo import clear_approach
+    from rndf_harness.demo import clear_approach
 
     A, _ = _post_and_peg(0.0, 0.2)
     angle = np.linspace(0.1, np.pi - 0.1, 20)  # the upper half, its top on the peg
@@ -165,8 +165,8 @@ def test_keypoint_noise_moves_only_the_labelled_point_by_its_fraction_of_A():
 
 
 def test_place_options_turn_the_relation_about_the_vertical_through_its_frame():
+    from rndf_harness.demo import place_options
     from rndf_protocol.messages import Solution
-    from rndf_sim.demo import place_options
 
     T_B, frame = np.eye(4), np.eye(4)
     T_B[:3, 3] = [0.1, 0.0, 0.0]
@@ -186,8 +186,8 @@ def test_place_options_turn_the_relation_about_the_vertical_through_its_frame():
 
 def test_a_hung_mug_is_also_offered_mirrored_on_its_peg():
     """The handle stays around the rising peg, the body below it, the opening to the other side."""
+    from rndf_harness.demo import place_options
     from rndf_protocol.messages import Solution
-    from rndf_sim.demo import place_options
 
     A, rise = _post_and_peg(30.0, 0.15)
     across = np.cross(rise, [0.0, 1.0, 0.0])  # perpendicular to the peg, in the vertical plane
@@ -214,8 +214,8 @@ def test_a_hung_mug_is_also_offered_mirrored_on_its_peg():
 
 
 def test_a_tilted_solution_for_an_upright_task_is_levelled_about_its_frame():
+    from rndf_harness.demo import place_options
     from rndf_protocol.messages import Solution
-    from rndf_sim.demo import place_options
 
     frame = np.eye(4)
     frame[:3, 3] = [0.5, 0.2, 0.7]
@@ -234,8 +234,8 @@ def test_a_tilted_solution_for_an_upright_task_is_levelled_about_its_frame():
 
 
 def test_awkward_hand_poses_are_tried_last():
+    from rndf_harness.demo import by_place_approach
     from rndf_protocol.messages import Grasp
-    from rndf_sim.demo import by_place_approach
 
     def grasp(approach):  # a tool pose at the workspace with its z axis along `approach`
         z = np.asarray(approach, float) / np.linalg.norm(approach)
@@ -253,7 +253,7 @@ def test_awkward_hand_poses_are_tried_last():
 def test_the_open_hand_backs_out_of_a_hang_along_its_own_axis(monkeypatch):
     """Not back along the place approach: that drags a hung mug's rim along with the fingers.
     Anything else goes back to its pre-place pose."""
-    import rndf_sim.demo as demo
+    import rndf_harness.demo as demo
     from rndf_protocol.messages import Grasp, PlanReply, Trajectory
 
     requests = []
@@ -284,7 +284,7 @@ def test_the_open_hand_backs_out_of_a_hang_along_its_own_axis(monkeypatch):
 
 def _held_bowl():
     """A top-down grasp of B and a place 35 cm over, from above: (G, T_B, the hand at the pre-place)."""
-    import rndf_sim.demo as demo
+    import rndf_harness.demo as demo
 
     G = np.eye(4)
     G[:3, :3] = Rotation.from_euler("x", 180, degrees=True).as_matrix()
@@ -298,7 +298,7 @@ def _final_place(monkeypatch, located):
     """carry_and_place against scripted services, perception/locate answering `located` (B's
     motion, or None: not seen) -> (the place trajectory executed last, the plan requests made
     after the pick, the episode)."""
-    import rndf_sim.demo as demo
+    import rndf_harness.demo as demo
     from rndf_protocol import NotFound
     from rndf_protocol.messages import CaptureReply, ExecuteReply, LocateReply, PlanReply, Trajectory
 
@@ -351,7 +351,7 @@ def test_the_place_follows_where_the_held_object_is_seen(monkeypatch):
 
 
 def test_a_demo_summary_counts_each_stage_and_names_the_missed_scenes():
-    from rndf_sim.demo import Episode, summarise
+    from rndf_harness.demo import Episode, summarise
 
     episodes = []
     for seed, (ok, reason, stages) in enumerate(
@@ -373,7 +373,7 @@ def test_a_demo_summary_counts_each_stage_and_names_the_missed_scenes():
 def test_an_eval_record_names_the_weights_it_was_judged_with(tmp_path):
     import argparse
 
-    from rndf_sim.commands import _save_eval
+    from rndf_harness.cli_eval import _save_eval
 
     outcomes = [{"reason": "ok"}, {"reason": "failed: hanging"}]
     common = dict(task="mug_on_rack", setting="upright", method="rndf", ablation="", cameras=4, keypoint_noise=0.0, json=False)
@@ -388,7 +388,7 @@ def test_an_eval_record_names_the_weights_it_was_judged_with(tmp_path):
 def test_eval_refuses_weights_that_the_method_would_not_use():
     import argparse
 
-    from rndf_sim.commands import _run_eval
+    from rndf_harness.cli_eval import _run_eval
 
     args = argparse.Namespace(method="patch_match", weights="runs/m", in_process=True, ablation="", keypoint_noise=0.0)
     with pytest.raises(SystemExit, match="patch_match uses no NDF"):

@@ -114,7 +114,7 @@ def _real_figures(model: NDF, category: str, real_dir: Path, sources: int = 8, v
     error, and transfer of the point from `sources` procedural test instances to each render.
     Both counts matter: over one render of each real object the bottle's median transfer moved
     from 19 to 28 mm between two draws, so such a figure is mostly the render's luck."""
-    from rndf_sim.dataset import make_sample
+    from rndf_harness.dataset import make_sample
     from rndf_sim.objects import SPLITS, load_mesh_directory, make_object
 
     rng = np.random.default_rng(seed)
@@ -177,7 +177,7 @@ def localize_benchmark(category: str = "mug", problems: int = 6, seed: int = 0, 
     within 20 mm of its truth on the other instance."""
     from rndf_descriptor.core import DescriptorCore
     from rndf_descriptor.localize import LocalizeConfig, localize
-    from rndf_sim.dataset import render_cloud
+    from rndf_harness.dataset import render_cloud
     from rndf_sim.objects import SPLITS, make_object
 
     configs = configs or {"default": LocalizeConfig(), "reference": LocalizeConfig.reference()}

@@ -56,7 +56,7 @@ def with_keypoint_noise(demos: list[Demo], fraction: float, seed: int) -> list[D
 
 def _record(path: Path, task: str, trial: int, clouds: dict[str, np.ndarray], reply: SolveReply, reason: str) -> None:
     """One trial's clouds (thinned to keep the file small) and the solution, in the solve's frame."""
-    from rndf_sim.recording import EpisodeRecording
+    from rndf_harness.recording import EpisodeRecording
 
     rng = np.random.default_rng(trial)
     thin = {role: c[rng.choice(len(c), min(len(c), 2000), replace=False)] for role, c in clouds.items()}

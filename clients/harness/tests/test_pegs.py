@@ -1,4 +1,4 @@
-"""The hang's geometry from clouds (`rndf_protocol.pegs`, tested here on the procedural mugs): the
+"""The hang's geometry from clouds (`rndf_solver.pegs`, tested here on the procedural mugs): the
 peg B is on, the hole in B's handle, the squaring and the shift that thread B onto the peg, and
 the solver's last step that seats its hangs with them."""
 
@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 
 from rndf_protocol.messages import Pose, Solution, transform_points
-from rndf_protocol.pegs import THREAD_REACH_M, peg_line, threading_shift
+from rndf_solver.pegs import THREAD_REACH_M, peg_line, threading_shift
 
 RISE_DEG = 30.0
 PEG_ROOT = np.array([0.0, 0.0, 0.25])
@@ -79,7 +79,7 @@ def test_the_threading_shift_stays_within_its_reach():
 
 
 def test_a_hang_is_threaded_and_comes_in_along_its_peg():
-    from rndf_sim.demo import place_options
+    from rndf_harness.demo import place_options
 
     u, v = _across(_rise())
     offset = 0.005 * u + 0.004 * v
@@ -97,7 +97,7 @@ def test_a_hang_is_threaded_again_with_the_mug_as_seen_in_the_hand(monkeypatch):
     """The mug slid across the peg in the fingers on the carry (the registration does not see a
     shift that small): the place moves the hand back across by what B's points, as seen at the
     pre-place, need to thread the peg."""
-    import rndf_sim.demo as demo
+    import rndf_harness.demo as demo
     from rndf_protocol.messages import CaptureReply, ExecuteReply, LocateReply, PlanReply, Trajectory
 
     u, v = _across(_rise())
@@ -132,7 +132,7 @@ def test_a_hang_stopped_by_a_contact_comes_in_again_moved_the_way_it_was_pushed(
     """The guarded way in stops 4 cm short, pushed across the peg (and back): B backs out and
     comes in again moved HANG_SEARCH_STEP_M across the way it was pushed; stopped again within
     HANG_ARRIVED_M of the place, it is let go there."""
-    import rndf_sim.demo as demo
+    import rndf_harness.demo as demo
     from rndf_protocol.messages import ExecuteReply, PlanReply, Trajectory
 
     approach = _rise()
@@ -170,7 +170,7 @@ def test_a_hang_stopped_by_a_contact_comes_in_again_moved_the_way_it_was_pushed(
 def test_a_hang_let_go_where_the_hand_cannot_back_out_only_opens(monkeypatch):
     """The way in ends where backing out along the hand's axis is out of reach: the hand opens
     where it is rather than the episode failing with B still held."""
-    import rndf_sim.demo as demo
+    import rndf_harness.demo as demo
     from rndf_protocol import NotFound
     from rndf_protocol.messages import ExecuteReply, PlanReply, Trajectory
 
@@ -198,7 +198,7 @@ def test_a_hang_out_of_reach_as_seen_is_put_on_as_planned(monkeypatch):
     planner's NotFound, and nothing was executed."""
     import pytest
 
-    import rndf_sim.demo as demo
+    import rndf_harness.demo as demo
     from rndf_protocol import NotFound
     from rndf_protocol.messages import ExecuteReply, PlanReply, Trajectory
 
@@ -247,7 +247,7 @@ def _mug_cloud(instance: int, yaw_deg: float) -> tuple[np.ndarray, np.ndarray, n
 
 
 def test_a_mugs_handle_hole_is_found_from_its_cloud():
-    from rndf_protocol.pegs import handle_hole
+    from rndf_solver.pegs import handle_hole
 
     for instance, yaw in ((1000, 0.0), (1041, 130.0), (1107, -75.0)):
         cloud, centre, axis, _ = _mug_cloud(instance, yaw)
@@ -266,7 +266,7 @@ def _cup() -> np.ndarray:
 
 
 def test_no_handle_hole_in_a_cloud_without_a_handle():
-    from rndf_protocol.pegs import handle_hole
+    from rndf_solver.pegs import handle_hole
 
     cup = _cup()
     assert handle_hole(cup) is None
@@ -304,7 +304,7 @@ def _assert_squared(squared: np.ndarray, centre_up: np.ndarray, axis_up: np.ndar
 
 
 def test_a_hang_is_squared_onto_its_peg_through_the_handles_hole():
-    from rndf_protocol.pegs import handle_hole, squared_on_peg
+    from rndf_solver.pegs import handle_hole, squared_on_peg
 
     T_B, upright, centre_up, axis_up = _tilted_hang()
     seat = squared_on_peg(T_B, _rack(), upright, handle_hole(upright))
@@ -318,7 +318,7 @@ def test_a_hang_squared_against_the_post_is_slid_out_along_its_peg_until_clear()
     its points are 4 mm from the post's, its hole still on the peg."""
     from scipy.spatial import cKDTree
 
-    from rndf_protocol.pegs import SEAT_CLEAR_M, SEAT_TIP_MARGIN_M, handle_hole, squared_on_peg
+    from rndf_solver.pegs import SEAT_CLEAR_M, SEAT_TIP_MARGIN_M, handle_hole, squared_on_peg
 
     T_B, upright, centre_up, _ = _tilted_hang(at=0.05)
     A = _rack()
@@ -335,7 +335,7 @@ def test_a_handle_hole_is_found_in_a_mug_in_any_pose():
     """The arbitrary setting: B's cloud tumbled, its body's axis found first."""
     from scipy.spatial.transform import Rotation
 
-    from rndf_protocol.pegs import handle_hole
+    from rndf_solver.pegs import handle_hole
 
     cloud, centre, axis, _ = _mug_cloud(1107, 0.0)
     for seed in range(3):

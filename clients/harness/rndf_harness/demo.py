@@ -21,6 +21,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
+from rndf_harness.recording import EpisodeRecording
 from rndf_protocol import Internal, NotFound, RndfError, Unavailable, keys
 from rndf_protocol.messages import (
     CaptureReply,
@@ -48,12 +49,11 @@ from rndf_protocol.messages import (
     SolveRequest,
     transform_points,
 )
-from rndf_protocol.pegs import handle_hole, peg_line, squared_on_peg, threading_shift
 from rndf_protocol.transport import SessionConfig, call, live_services, open_session
 from rndf_sim.objects import SPLITS
-from rndf_sim.recording import EpisodeRecording
 from rndf_sim.task_table import relation
 from rndf_sim.world import ROBOT_BASE, TABLE_HEIGHT, WORKSPACE_CENTRE
+from rndf_solver.pegs import handle_hole, peg_line, squared_on_peg, threading_shift
 
 
 @dataclass
@@ -624,7 +624,7 @@ def demo(
     if episodes > 1:
         summary = {"task": task, **summarise(eps)}
         if save:
-            from rndf_client.results import save_record
+            from rndf_harness.results import save_record
 
             save_record(
                 save,

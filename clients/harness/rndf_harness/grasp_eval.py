@@ -8,9 +8,9 @@ from __future__ import annotations
 import numpy as np
 from tqdm import tqdm
 
+from rndf_harness.demo import LIFT_M, pick_request
 from rndf_protocol import RndfError
 from rndf_protocol.messages import GraspRequest
-from rndf_sim.demo import LIFT_M, pick_request
 from rndf_sim.objects import SPLITS, make_object
 from rndf_sim.world import HOME, World
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from rndf_grasp.config import GraspConfig
-from rndf_grasp.core import FINGER_HALF, PALM_HALF, GraspCore, _hand_hits
-from rndf_protocol import InvalidArgument, NotFound
+from rndf_grasp.core import FINGER_HALF, PALM_HALF, GraspCore
+from rndf_protocol import NotFound
 from rndf_protocol.messages import GraspRequest, Pose
 from rndf_sim.objects import make_object
 from rndf_sim.world import World
@@ -73,25 +73,6 @@ def _palm_meets(T: np.ndarray, points: np.ndarray) -> bool:
     return _in_box(points, T, np.array([0.0, 0.0, -GraspConfig().finger_depth - PALM_HALF[2]]), PALM_HALF)
 
 
-def test_the_prefiltered_hand_test_is_the_plain_box_test():
-    """One contact pair's approaches (turned about its closing line) against points scattered
-    around the hand, many of them inside one box or another."""
-    core = GraspCore()
-    rng = np.random.default_rng(3)
-    agreed = hits = 0
-    for _ in range(40):
-        p1 = rng.uniform(-0.05, 0.05, 3) + [0.5, 0.0, 0.7]
-        p2 = p1 + rng.normal(size=3) / 30
-        frames = np.stack([core._frame(p1, p2, tilt) for tilt in core.cfg.approach_tilts_deg])
-        centres, halves = core._hand_boxes(float(np.linalg.norm(p2 - p1)) + 0.01)
-        points = (p1 + p2) / 2 + rng.normal(0, 0.06, (12, 3))
-        fast = _hand_hits(points, frames, centres, halves)
-        plain = [any(_in_box(points, T, c, h) for c, h in zip(centres, halves, strict=True)) for T in frames]
-        agreed += int(np.array_equal(fast, plain))
-        hits += int(np.sum(plain))
-    assert agreed == 40 and 0 < hits < 200, (agreed, hits)
-
-
 def test_places_exclude_grasps_whose_hand_would_hit_a_there(clouds):
     """A container's wall where the best grasp's palm would be once the bottle is lowered into
     it: with the place given, no proposed hand meets it there."""
@@ -125,11 +106,3 @@ def test_proposals_are_spread_not_copies_of_one_grasp(clouds):
         for b in range(a):
             close = np.linalg.norm(T[a][:3, 3] - T[b][:3, 3]) < 0.015 and T[a][:3, 2] @ T[b][:3, 2] > np.cos(np.deg2rad(25))
             assert not close, (a, b)
-
-
-def test_bad_requests():
-    with pytest.raises(InvalidArgument, match="at least 30"):
-        GraspCore().propose(GraspRequest(np.zeros((5, 3))))
-    far = np.random.default_rng(0).normal(0, 0.02, (500, 3)) + [3.0, 0, 1.0]  # out of reach
-    with pytest.raises(NotFound, match="no collision-free, reachable"):
-        GraspCore().propose(GraspRequest(far))

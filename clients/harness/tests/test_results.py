@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from rndf_client.results import RerunOutcome, plot_success, render, rerun, rerun_commands, save_record, write_results
+from rndf_harness.results import RerunOutcome, plot_success, render, rerun, rerun_commands, save_record, write_results
 
 
 def _cell(tmp_path, name, **figures):

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -13,11 +11,11 @@ from rndf_descriptor.core import DescriptorCore
 from rndf_protocol import InvalidArgument, NotFound
 from rndf_protocol.demos import load_demos
 from rndf_protocol.messages import Pose, SolveRequest, TasksRequest, TeachRequest
-from rndf_solver.core import SolverCore
+from rndf_solver.core import SHIPPED_DEMOS, SolverCore
 from rndf_solver.relational import TeachConfig
 from rndf_solver.taskfile import load_task, save_task
 
-DEMOS = Path(__file__).resolve().parents[1] / "rndf_solver" / "demos"
+DEMOS = SHIPPED_DEMOS
 
 
 @pytest.fixture(scope="module")
@@ -129,8 +127,8 @@ def test_a_task_says_whether_it_hangs_and_keeps_it_on_disk(taught, tmp_path):
 def test_sequence_stands_the_mug_up_then_puts_the_bowl_on_it(taught):
     """A relation to a fixed frame (the mug upright on the table at a spot), then bowl on mug on
     the mug as the first step left it: transforms composed from the initial clouds."""
+    from rndf_harness.cli_tasks import upright_demos
     from rndf_protocol.messages import SequenceRequest, SequenceStep
-    from rndf_solver.commands import upright_demos
 
     core, demos = taught
     cats = {"A": "mug", "B": "bowl"}

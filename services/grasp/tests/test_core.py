@@ -1,0 +1,67 @@
+"""The grasp core alone: antipodal grasps on a cylinder's surface points, the hand's fast
+box test against the plain one, and bad requests."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rndf_grasp.core import GraspCore, _hand_hits
+from rndf_protocol import InvalidArgument, NotFound
+from rndf_protocol.messages import GraspRequest
+
+
+def _cylinder(radius: float = 0.03, height: float = 0.12, n: int = 3000) -> np.ndarray:
+    """Surface points of an upright cylinder (wall and top) standing on the table at (0.5, 0)."""
+    rng = np.random.default_rng(0)
+    theta, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(0, height, n)
+    wall = np.column_stack([radius * np.cos(theta), radius * np.sin(theta), z])
+    r, phi = radius * np.sqrt(rng.uniform(0, 1, n // 4)), rng.uniform(0, 2 * np.pi, n // 4)
+    top = np.column_stack([r * np.cos(phi), r * np.sin(phi), np.full(n // 4, height)])
+    return np.concatenate([wall, top]) + [0.5, 0.0, 0.625]
+
+
+def test_grasps_on_a_cylinder_close_across_it_within_reach():
+    cloud = _cylinder()
+    reply = GraspCore().propose(GraspRequest(cloud, count=5))
+    assert 1 <= len(reply.grasps) <= 5
+    assert reply.grasps[0].score == max(g.score for g in reply.grasps), "the best grasp comes first"
+    for g in reply.grasps:
+        T = g.pose.matrix
+        assert np.linalg.norm(T[:3, 3] - [0, 0, 0.625]) < 0.82
+        # the fingers close along the tool's y, level, across the cylinder's diameter, opened wider than it
+        assert abs(T[2, 1]) < 0.2 and np.linalg.norm(T[:2, 3] - [0.5, 0.0]) < 0.01
+        assert 0.06 <= g.width <= 0.08
+
+
+def _in_box(points: np.ndarray, T: np.ndarray, centre: np.ndarray, half: np.ndarray) -> bool:
+    """Every point moved into the box's frame: the plain test the service's prefiltered one must match."""
+    local = (points - T[:3, 3]) @ T[:3, :3] - centre
+    return bool(np.any(np.all(np.abs(local) < half, axis=1)))
+
+
+def test_the_prefiltered_hand_test_is_the_plain_box_test():
+    """One contact pair's approaches (turned about its closing line) against points scattered
+    around the hand, many of them inside one box or another."""
+    core = GraspCore()
+    rng = np.random.default_rng(3)
+    agreed = hits = 0
+    for _ in range(40):
+        p1 = rng.uniform(-0.05, 0.05, 3) + [0.5, 0.0, 0.7]
+        p2 = p1 + rng.normal(size=3) / 30
+        frames = np.stack([core._frame(p1, p2, tilt) for tilt in core.cfg.approach_tilts_deg])
+        centres, halves = core._hand_boxes(float(np.linalg.norm(p2 - p1)) + 0.01)
+        points = (p1 + p2) / 2 + rng.normal(0, 0.06, (12, 3))
+        fast = _hand_hits(points, frames, centres, halves)
+        plain = [any(_in_box(points, T, c, h) for c, h in zip(centres, halves, strict=True)) for T in frames]
+        agreed += int(np.array_equal(fast, plain))
+        hits += int(np.sum(plain))
+    assert agreed == 40 and 0 < hits < 200, (agreed, hits)
+
+
+def test_bad_requests():
+    with pytest.raises(InvalidArgument, match="at least 30"):
+        GraspCore().propose(GraspRequest(np.zeros((5, 3))))
+    far = np.random.default_rng(0).normal(0, 0.02, (500, 3)) + [3.0, 0, 1.0]  # out of reach
+    with pytest.raises(NotFound, match="no collision-free, reachable"):
+        GraspCore().propose(GraspRequest(far))
