@@ -14,14 +14,23 @@ from rerun.chunk import RrdReader
 RNDF = str(Path(sys.executable).with_name("rndf"))
 
 
-def test_demo_episode_runs_every_stage_and_records_it(stack, tmp_path):
+def _episode(stack, record_dir: Path) -> tuple[subprocess.CompletedProcess, dict]:
     out = subprocess.run(
-        [RNDF, "demo", "--task", "bowl_on_mug", "--seed", "1", "--json", "--connect", stack.endpoint, "--record-dir", str(tmp_path)],
+        [RNDF, "demo", "--task", "bowl_on_mug", "--seed", "1", "--json", "--connect", stack.endpoint, "--record-dir", str(record_dir)],
         capture_output=True,
         text=True,
         timeout=600,
     )
-    result = json.loads(out.stdout.strip().splitlines()[-1])
+    return out, json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _outcome(result: dict) -> dict:
+    """What the simulated robot did, without the stages' wall-clock seconds."""
+    return {**result, "stages": [{k: v for k, v in stage.items() if k != "seconds"} for stage in result["stages"]]}
+
+
+def test_demo_episode_runs_every_stage_and_records_it(stack, tmp_path):
+    out, result = _episode(stack, tmp_path)
     stages = [s["stage"] for s in result["stages"]]
     assert stages[:4] == ["scene", "capture", "perception", "solve"], result
     assert all(s["ok"] for s in result["stages"][:4]) and all(s["seconds"] >= 0 for s in result["stages"])
@@ -29,6 +38,15 @@ def test_demo_episode_runs_every_stage_and_records_it(stack, tmp_path):
     assert out.returncode == (0 if result["success"] else 1)
     entities = set(RrdReader(tmp_path / "bowl_on_mug_seed1.rrd").store().schema().entity_paths())
     assert {"/world/clouds/A", "/world/clouds/B", "/world/clouds/B_solved", "/world/poses/T_B", "/episode/log"} <= entities
+
+
+def test_the_same_episode_again_does_the_same(stack, tmp_path):
+    """The episode above, run again on the same stack (after it, so every service has state from
+    it): the same solve, grasp, motions and verdict, to the bit. Nothing the robot does depends
+    on the wall clock or on what ran before."""
+    first, second = (_episode(stack, tmp_path / str(k))[1] for k in range(2))
+    assert _outcome(first) == _outcome(second)
+    assert first["T_B"] is not None and len(first["stages"]) >= 6, first
 
 
 def test_services_share_one_rerun_recording(stack):

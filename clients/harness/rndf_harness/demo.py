@@ -56,6 +56,11 @@ from rndf_sim.world import ROBOT_BASE, TABLE_HEIGHT, WORKSPACE_CENTRE
 from rndf_solver.pegs import handle_hole, peg_line, squared_on_peg, threading_shift
 
 
+class Blocked(Exception):
+    """A motion the robot could not complete (held up by a contact): an outcome of the episode,
+    with its stage, not an error of rndf's."""
+
+
 @dataclass
 class Episode:
     task: str
@@ -71,7 +76,7 @@ class Episode:
         start = time.perf_counter()
         try:
             result = fn()
-        except RndfError as exc:
+        except (RndfError, Blocked) as exc:
             self._record({"stage": name, "ok": False, "seconds": round(time.perf_counter() - start, 3), "error": str(exc)})
             raise
         self._record({"stage": name, "ok": True, "seconds": round(time.perf_counter() - start, 3)})
@@ -363,7 +368,7 @@ def seen_place(T_B: np.ndarray, motion: np.ndarray, hand: np.ndarray) -> np.ndar
 def _execute(session, plan: PlanReply, timeout: float, stop_force_n: float = 0.0) -> ExecuteReply:
     done = call(session, keys.verb("planner", "execute"), ExecuteRequest(plan.trajectory, stop_force_n), ExecuteReply, timeout * 3)
     if not done.ok:
-        raise Internal(done.message)
+        raise Blocked(done.message)
     return done
 
 
@@ -557,6 +562,9 @@ def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording:
         verdict = ep.run("judge", lambda: call(session, keys.verb("sim", "judge"), JudgeRequest(task), JudgeReply, timeout))
         ep.success = verdict.success
         ep.reason = verdict.reason
+    except Blocked as exc:
+        ep.reason = f"{ep.stages[-1]['stage']} blocked: {exc}"
+        ep.success = False
     except RndfError as exc:
         ep.reason = str(exc)
         ep.success = False
