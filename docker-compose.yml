@@ -1,9 +1,19 @@
-# rndf as containers: the eclipse/zenoh router plus one container per service (client-mode
-# sessions connecting to the router). The same processes and configuration keys as `rndf up`
-# (deploy/services.toml); tests/test_deploy.py keeps the two in step.
-#   docker compose up                                  # CPU
-#   docker compose --profile gpu up --scale descriptor=0  # descriptor on a GPU instead
-#   docker compose up --scale descriptor=3             # several descriptor replicas share the load
+# rndf as containers: a Zenoh router plus one container per service (client-mode sessions
+# connecting to the router). The same processes and configuration keys as `rndf up`
+# (deploy/services.toml); tests/test_deploy.py keeps the two in step, and `make compose-check`
+# builds and runs it all on this machine.
+#   docker compose up                                     # CPU
+#   docker compose --profile gpu up --scale descriptor=0  # the descriptor on a GPU instead
+#   docker compose up --scale descriptor=3                # several descriptor replicas share the load
+# Images build FROM ${RNDF_BASE_IMAGE} (python:3.11-slim by default; `make compose-check` makes a
+# stand-in from Debian packages where no registry can be pulled from). The router is rndf's own
+# (deploy/docker/router.Dockerfile); RNDF_ROUTER_IMAGE=eclipse/zenoh:1.10.2 runs the official one.
+x-build: &build
+  context: .
+  network: host  # pip and apt reach the package registries through the host
+  args:
+    BASE: ${RNDF_BASE_IMAGE:-python:3.11-slim}
+
 x-service: &service
   restart: unless-stopped
   depends_on:
@@ -12,14 +22,18 @@ x-service: &service
 
 services:
   router:
-    image: eclipse/zenoh:1.10.2
+    image: ${RNDF_ROUTER_IMAGE:-rndf/router:0.1.0}
+    build:
+      <<: *build
+      dockerfile: deploy/docker/router.Dockerfile
     command: ["-c", "/etc/zenoh/router.json5"]
     volumes:
       - ./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro
     ports:
       - "7447:7447"
     healthcheck:
-      test: ["CMD-SHELL", "nc -z localhost 7447"]
+      # python in rndf's router image, nc in eclipse/zenoh's
+      test: ["CMD-SHELL", "python -c \"import socket; socket.create_connection(('127.0.0.1', 7447), 2)\" 2>/dev/null || nc -z localhost 7447"]
       interval: 5s
       timeout: 3s
       retries: 10
@@ -27,7 +41,7 @@ services:
   perception:
     <<: *service
     build:
-      context: .
+      <<: *build
       dockerfile: deploy/docker/perception.Dockerfile
     image: rndf/perception:0.1.0
     command: ["rndf-perception"]
@@ -43,7 +57,7 @@ services:
   descriptor:
     <<: *service
     build:
-      context: .
+      <<: *build
       dockerfile: deploy/docker/descriptor.Dockerfile
     image: rndf/descriptor:0.1.0
     command: ["rndf-descriptor"]
@@ -60,7 +74,7 @@ services:
   solver:
     <<: *service
     build:
-      context: .
+      <<: *build
       dockerfile: deploy/docker/solver.Dockerfile
     image: rndf/solver:0.1.0
     command: ["rndf-solver"]
@@ -76,7 +90,7 @@ services:
   grasp:
     <<: *service
     build:
-      context: .
+      <<: *build
       dockerfile: deploy/docker/grasp.Dockerfile
     image: rndf/grasp:0.1.0
     command: ["rndf-grasp"]
@@ -92,7 +106,7 @@ services:
   planner:
     <<: *service
     build:
-      context: .
+      <<: *build
       dockerfile: deploy/docker/planner.Dockerfile
     image: rndf/planner:0.1.0
     command: ["rndf-planner"]
@@ -108,7 +122,7 @@ services:
   sim:
     <<: *service
     build:
-      context: .
+      <<: *build
       dockerfile: deploy/docker/sim.Dockerfile
     image: rndf/sim:0.1.0
     command: ["rndf-sim"]
@@ -121,14 +135,17 @@ services:
       timeout: 5s
       retries: 6
 
-  # the descriptor on a GPU (compose device reservation); start with --profile gpu
+  # the descriptor on a GPU (compose device reservation, the CUDA build of torch); start with --profile gpu
   descriptor-gpu:
     <<: *service
     profiles: ["gpu"]
     build:
-      context: .
+      <<: *build
       dockerfile: deploy/docker/descriptor.Dockerfile
-    image: rndf/descriptor:0.1.0
+      args:
+        BASE: ${RNDF_BASE_IMAGE:-python:3.11-slim}
+        TORCH: cuda
+    image: rndf/descriptor:0.1.0-cuda
     command: ["rndf-descriptor"]
     environment:
       RNDF_ZENOH_CONNECT: tcp/router:7447

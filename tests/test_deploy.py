@@ -52,11 +52,13 @@ def test_health_gated_and_dockerfile_entry_exists(name):
     cmd = re.search(r'^CMD \["([^"]+)"', text, re.M).group(1)
     assert cmd in _console_scripts(REPO / "services" / name), f"{dockerfile.name}: CMD {cmd} is no console script"
     assert cmd == svc["command"][0]
-    # each image installs only the wire contract and its own service
+    # each image installs only the wire contract and its own service (and torch's CPU wheel)
     copied = set(re.findall(r"^COPY (\S+)", text, re.M))
-    assert copied == {"protocol", f"services/{name}"}
+    assert copied == {"protocol", f"services/{name}"} | ({"deploy/wheels"} if name in ("descriptor", "solver") else set())
     for source in copied:
         assert (REPO / source).is_dir()
+    assert re.search(r"^USER rndf$", text, re.M), f"{dockerfile.name}: the service runs as root"
+    assert re.search(r"^ARG BASE=python:3.11-slim$", text, re.M) and "FROM ${BASE}" in text
 
 
 def _packages() -> dict[str, tuple[Path, list[str]]]:
@@ -104,12 +106,27 @@ def test_descriptor_scales_and_has_a_gpu_variant():
     assert devices[0]["capabilities"] == ["gpu"]
 
 
-def test_router_is_the_eclipse_image_with_our_config():
+def test_router_is_rndfs_own_image_with_zenohds_arguments():
+    """The router image is built from the repo (no registry needed) and takes zenohd's `-c`, so
+    RNDF_ROUTER_IMAGE=eclipse/zenoh:... runs the official one with the same command."""
     router = COMPOSE["services"]["router"]
-    assert router["image"].startswith("eclipse/zenoh:")
+    assert router["image"] == "${RNDF_ROUTER_IMAGE:-rndf/router:0.1.0}"
+    assert router["build"]["dockerfile"] == "deploy/docker/router.Dockerfile" and router["command"][0] == "-c"
     mounted = router["volumes"][0].split(":")[0]
-    assert (REPO / mounted).exists()
     assert 'mode: "router"' in (REPO / mounted).read_text()
+    from rndf_protocol.router import main
+
+    with pytest.raises(SystemExit) as done:  # parses zenohd's -c, then --help ends it (an unknown option: exit 2)
+        main(["-c", str(REPO / mounted), "--help"])
+    assert done.value.code == 0
+
+
+def test_torch_is_the_same_pin_as_setup_and_cpu_by_default():
+    pin = re.search(r"torch==([\d.]+)", (REPO / "scripts" / "setup.sh").read_text()).group(1)
+    for name in ("descriptor", "solver"):
+        text = (REPO / "deploy" / "docker" / f"{name}.Dockerfile").read_text()
+        assert f"'torch=={pin}+cpu'" in text and "ARG TORCH=cpu" in text, name
+    assert COMPOSE["services"]["descriptor-gpu"]["build"]["args"]["TORCH"] == "cuda"
 
 
 def test_secure_variant_logs_every_process_in_with_its_own_user():

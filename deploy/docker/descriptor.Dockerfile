@@ -1,13 +1,23 @@
 # rndf-descriptor: the wire contract plus this service's own dependencies, nothing else.
-FROM python:3.11-slim
-RUN apt-get update && apt-get install -y --no-install-recommends libusb-1.0-0 libgomp1 libgl1 && rm -rf /var/lib/apt/lists/*
+# BASE: python:3.11-slim where a registry can be pulled from; `make compose-check` builds one from
+# Debian packages (deploy/compose_check.py) and passes it here.
+ARG BASE=python:3.11-slim
+FROM ${BASE}
+RUN apt-get update && apt-get install -y --no-install-recommends libusb-1.0-0 libgomp1 libgl1 libegl1 libglib2.0-0 && rm -rf /var/lib/apt/lists/*
 WORKDIR /app
+# torch as `rndf up` pins it. TORCH: cpu (default) takes the CPU build from deploy/wheels (which
+# `make compose-check` fills with the wheel pip resolves here) or from TORCH_INDEX_URL (e.g.
+# https://download.pytorch.org/whl/cpu); cuda takes PyPI's CUDA build, for the gpu profile.
+ARG TORCH=cpu
+ARG TORCH_INDEX_URL=""
+COPY deploy/wheels /tmp/wheels
+RUN if [ "$TORCH" = cuda ]; then pip install --no-cache-dir torch==2.13.0; \
+    else pip install --no-cache-dir --find-links /tmp/wheels ${TORCH_INDEX_URL:+--index-url $TORCH_INDEX_URL --extra-index-url https://pypi.org/simple} 'torch==2.13.0+cpu'; fi \
+    && rm -rf /tmp/wheels
 COPY protocol /app/protocol
 COPY services/descriptor /app/services/descriptor
-# torch 2.13.0; pass --build-arg PIP_EXTRA_INDEX_URL=<a CPU wheel index> for a small CPU-only image
-ARG PIP_EXTRA_INDEX_URL=""
-RUN pip install --no-cache-dir torch==2.13.0
-RUN pip install --no-cache-dir /app/protocol /app/services/descriptor
+RUN pip install --no-cache-dir /app/protocol /app/services/descriptor && useradd --system --uid 10001 --create-home rndf
+USER rndf
 ENV RNDF_ZENOH_CONNECT=tcp/router:7447
 HEALTHCHECK --interval=10s --timeout=5s --retries=6 CMD ["python", "-m", "rndf_protocol.health", "descriptor"]
 CMD ["rndf-descriptor"]

@@ -1,11 +1,13 @@
 # rndf-planner: the wire contract plus this service's own dependencies, nothing else.
-FROM python:3.11-slim
-
+# BASE: python:3.11-slim where a registry can be pulled from; `make compose-check` builds one from
+# Debian packages (deploy/compose_check.py) and passes it here.
+ARG BASE=python:3.11-slim
+FROM ${BASE}
 WORKDIR /app
 COPY protocol /app/protocol
 COPY services/planner /app/services/planner
-
-RUN pip install --no-cache-dir /app/protocol /app/services/planner
+RUN pip install --no-cache-dir /app/protocol /app/services/planner && useradd --system --uid 10001 --create-home rndf
+USER rndf
 ENV RNDF_ZENOH_CONNECT=tcp/router:7447
 HEALTHCHECK --interval=10s --timeout=5s --retries=6 CMD ["python", "-m", "rndf_protocol.health", "planner"]
 CMD ["rndf-planner"]

@@ -1,5 +1,5 @@
 """A Zenoh router in Python (`mode: router`, loopback, multicast scouting off): the local stand-in
-for the `eclipse/zenoh` router container. `python -m rndf_protocol.router --listen tcp/127.0.0.1:7447`"""
+for the `eclipse/zenoh` router container, and the router image (deploy/docker/router.Dockerfile). `python -m rndf_protocol.router --listen tcp/127.0.0.1:7447`"""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from rndf_protocol.transport import SessionConfig, open_session
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--listen", action="append", default=None, help="endpoint(s), default tcp/127.0.0.1:7447")
-    parser.add_argument("--config", default=None, help="a zenoh JSON5 config file (overrides --listen)")
+    parser.add_argument("-c", "--config", default=None, help="a zenoh JSON5 config file (overrides --listen); -c as zenohd takes it")
     args = parser.parse_args(argv)
     log = setup_logging("router")
     listen = tuple(args.listen or ["tcp/127.0.0.1:7447"])

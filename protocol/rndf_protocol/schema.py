@@ -98,18 +98,22 @@ def reply_type(request: type) -> type | None:
     return getattr(messages, re.sub(r"Request$", "Reply", request.__name__), None)
 
 
+# as `ruff format` writes it (it formats the Python in docs/ too)
 DECODE_EXAMPLE = """```python
 import msgpack, numpy as np, zenoh
 
-def ext_hook(code, data):               # ext type 1: an ndarray
+
+def ext_hook(code, data):  # ext type 1: an ndarray
     dtype, shape, raw = msgpack.unpackb(data, raw=False)
     return np.frombuffer(raw, dtype=np.dtype(dtype)).reshape(shape)
+
 
 def on_sample(sample):
     msg = msgpack.unpackb(bytes(sample.payload), ext_hook=ext_hook, raw=False)
     assert msg["kind"] == "PlacePose" and msg["schema"].split(".")[0] == "1"
-    T_B = msg["T_B"]["matrix"]          # 4x4 float64: move B by this, in msg["T_B"]["frame"]
+    T_B = msg["T_B"]["matrix"]  # 4x4 float64: move B by this, in msg["T_B"]["frame"]
     print(msg["task"], msg["request_id"], T_B[:3, 3])
+
 
 session = zenoh.open(zenoh.Config.from_json5('{"mode": "client", "connect": {"endpoints": ["tcp/127.0.0.1:7447"]}}'))
 session.declare_subscriber("rndf/place_pose", on_sample)
