@@ -2,7 +2,7 @@
 VENV := .venv
 PY := $(VENV)/bin/python
 
-.PHONY: setup demo test lint format up results tasks
+.PHONY: setup demo test lint format up results tasks compose-check
 
 setup:
 	@scripts/setup.sh
@@ -36,3 +36,9 @@ tasks: setup
 	$(VENV)/bin/rndf teach --demos services/solver/rndf_solver/demos/mug_on_rack --energy-steps 1000 --out services/solver/rndf_solver/tasks
 	for t in bowl_on_mug bottle_in_container; do $(VENV)/bin/rndf teach --demos services/solver/rndf_solver/demos/$$t --out services/solver/rndf_solver/tasks || exit 1; done
 	$(VENV)/bin/rndf teach --demos services/solver/rndf_solver/demos/bowl_on_mug --upright-role A --out services/solver/rndf_solver/tasks
+
+# docker compose for real on this machine: engine, a Debian base image, every image, up, checks
+# from the host, down (about 15-25 minutes on a first run; docs/DEPLOY.md)
+compose-check: setup
+	$(VENV)/bin/rndf compose-check --save docs/results/compose.json
+	$(VENV)/bin/rndf compose-check --secure --save docs/results/compose_secure.json

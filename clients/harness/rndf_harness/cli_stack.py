@@ -7,6 +7,7 @@ import argparse
 import json
 import shlex
 import sys
+import time
 from pathlib import Path
 
 from rndf_protocol.transport import SessionConfig
@@ -56,6 +57,29 @@ def _results(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def _compose_check(args: argparse.Namespace) -> int:
+    from rndf_harness.compose_check import CheckFailed, check
+    from rndf_harness.results import save_record
+
+    start = time.monotonic()
+    try:
+        summary = check(secure=args.secure, solves=args.solves)
+    except CheckFailed as exc:
+        print(f"compose-check FAILED: {exc}", file=sys.stderr)
+        return 1
+    summary["total_s"] = round(time.monotonic() - start, 1)
+    print(json.dumps(summary))
+    if args.save:
+        title = "docker compose, built and run here" + (" (secure variant)" if args.secure else "")
+        save_record(
+            args.save,
+            title,
+            summary,
+            "Images FROM a Debian base made with debootstrap (no registry); 2-core CPU; solve latency through the containers beside `rndf up`, same machine, same run.",
+        )
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     so = sub.add_parser("soak", help="concurrent clients and malformed payloads against a running stack")
     so.add_argument("--connect", default=None)
@@ -78,3 +102,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     res.add_argument("--log-dir", default="runs/rerun", help="with --rerun: each command's output, NAME.log")
     res.add_argument("--dry-run", action="store_true", help="with --rerun: print the commands only")
     res.set_defaults(func=_results)
+    cc = sub.add_parser("compose-check", help="build every image, run docker compose up and check the stack from the host, then down")
+    cc.add_argument(
+        "--secure", action="store_true", help="with docker-compose.secure.yml: authenticated services, an anonymous client refused"
+    )
+    cc.add_argument("--solves", type=int, default=10, help="timed solves through the containers and through `rndf up`")
+    cc.add_argument("--save", default=None, help="save the summary for `rndf results`, e.g. docs/results/compose.json")
+    cc.set_defaults(func=_compose_check)

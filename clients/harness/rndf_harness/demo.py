@@ -145,7 +145,7 @@ def clear_approach(A: np.ndarray, B_placed: np.ndarray, hangs: bool = False, cle
     outward /= max(np.linalg.norm(outward), 1e-9)
     up = np.array([0.0, 0.0, 1.0])
     peg = peg_line(A, B_placed)
-    along = [] if peg is None else [peg[1]]
+    along = [] if peg is None else [peg.axis]
     first = [*along, up] if hangs else [up, *along]
     allowed = np.minimum(clearance, tree.query(B_placed)[0] - CLOUD_SPACING_M)
     for d in (*first, outward, outward + 0.3 * up):
@@ -177,7 +177,7 @@ def _mirrored_on_peg(T_B: np.ndarray, clouds: dict[str, np.ndarray]) -> np.ndarr
     peg = peg_line(clouds["A"], transform_points(T_B, clouds["B"]))
     if peg is None:
         return None
-    point, axis = peg
+    point, axis, _ = peg
     across = np.array([0.0, 0.0, 1.0]) - axis[2] * axis
     if np.linalg.norm(across) < 1e-6:  # a vertical peg: no "across" in the vertical plane
         return None
@@ -236,10 +236,10 @@ def _threaded(T_B: np.ndarray, clouds: dict[str, np.ndarray], hole: tuple[np.nda
     peg = peg_line(clouds["A"], B_placed)
     if peg is None:
         return Place(T_B, clear_approach(clouds["A"], B_placed, hangs=True))
-    shift, _ = threading_shift(clouds["A"], B_placed, peg[1], APPROACH_M)
+    shift, _ = threading_shift(clouds["A"], B_placed, peg.axis, APPROACH_M)
     moved = T_B.copy()
     moved[:3, 3] += shift
-    return Place(moved, peg[1])
+    return Place(moved, peg.axis)
 
 
 def _awkward(G_place: np.ndarray) -> bool:

@@ -24,15 +24,15 @@ def _across(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u, np.cross(axis, u)
 
 
-def _rack() -> np.ndarray:
-    """A rack's cloud at 3 mm spacing: a 2 cm thick post up to 40 cm and a 12 cm peg of 5 mm
-    radius rising from it at RISE_DEG."""
-    z, turn = np.meshgrid(np.arange(0.0, 0.4, 0.003), np.linspace(0, 2 * np.pi, 21)[:-1])
-    post = np.stack([0.01 * np.cos(turn), 0.01 * np.sin(turn), z], -1).reshape(-1, 3)
+def _rack(post_radius: float = 0.01, peg_radius: float = PEG_RADIUS) -> np.ndarray:
+    """A rack's cloud at 3 mm spacing: a post (2 cm thick) up to 40 cm and a 12 cm peg (of 5 mm
+    radius) rising from it at RISE_DEG."""
+    z, turn = np.meshgrid(np.arange(0.0, 0.4, 0.003), np.linspace(0, 2 * np.pi, round(2 * np.pi * post_radius / 0.003) + 1)[:-1])
+    post = np.stack([post_radius * np.cos(turn), post_radius * np.sin(turn), z], -1).reshape(-1, 3)
     axis = _rise()
     u, v = _across(axis)
-    s, turn = np.meshgrid(np.arange(0.0, 0.12, 0.003), np.linspace(0, 2 * np.pi, 11)[:-1])
-    peg = PEG_ROOT + s[..., None] * axis + PEG_RADIUS * (np.cos(turn)[..., None] * u + np.sin(turn)[..., None] * v)
+    s, turn = np.meshgrid(np.arange(0.0, 0.12, 0.003), np.linspace(0, 2 * np.pi, max(11, round(2 * np.pi * peg_radius / 0.003) + 1))[:-1])
+    peg = PEG_ROOT + s[..., None] * axis + peg_radius * (np.cos(turn)[..., None] * u + np.sin(turn)[..., None] * v)
     return np.concatenate([post, peg.reshape(-1, 3)])
 
 
@@ -51,10 +51,23 @@ def test_the_peg_line_is_refitted_past_the_post_at_its_root():
     """Beside the root, the first ball about B holds the post too and tilts the first fit."""
     A = _rack()
     for at in (0.03, 0.06):  # at 3 cm the plain fit of the ball is 4.6 deg off
-        point, axis = peg_line(A, _ring(at, np.zeros(3)))
+        point, axis, _ = peg_line(A, _ring(at, np.zeros(3)))
         assert np.degrees(np.arccos(axis @ _rise())) < 2.0, at  # and pointing away from the rack
         v = point - PEG_ROOT
         assert np.linalg.norm(v - (v @ axis) * axis) < 2e-3, "on the axis, not on the surface"
+
+
+def test_a_peg_as_thick_as_the_papers_on_a_thick_post_is_found_with_its_radius():
+    """The paper's pegs are up to 12.5 mm in radius on posts up to 25 mm: the peg's axis and
+    radius come from the points, not from rndf's own racks' 4-7 mm."""
+    for post_radius, peg_radius in ((0.01, PEG_RADIUS), (0.025, 0.0125), (0.02, 0.009)):
+        A = _rack(post_radius, peg_radius)
+        found = peg_line(A, _ring(0.08, np.zeros(3), hole=peg_radius + 0.008))
+        assert found is not None, (post_radius, peg_radius)
+        assert np.degrees(np.arccos(found.axis @ _rise())) < 3.0, (post_radius, peg_radius)
+        assert abs(found.radius - peg_radius) < 0.002, (found.radius, peg_radius)
+        v = found.point - PEG_ROOT
+        assert np.linalg.norm(v - (v @ found.axis) * found.axis) < 2e-3, "on the axis, not on the surface"
 
 
 def test_no_peg_line_when_B_is_far_from_A():

@@ -22,7 +22,7 @@ from rndf_protocol.messages import (
     RobotStateRequest,
 )
 from rndf_sim.objects import CATEGORIES, load_mesh_object, make_object
-from rndf_sim.world import HOME, TABLE_HEIGHT, World
+from rndf_sim.world import TABLE_HEIGHT, World
 
 
 class SimCore:
@@ -34,9 +34,7 @@ class SimCore:
         if not req.objects:
             raise InvalidArgument("objects: at least one object is needed")
         with self._lock:
-            self.world.clear()
-            if self.world.robot is not None:
-                self.world.reset_robot(HOME, 0.08)
+            self.world.rebuild()  # a scene depends on its request alone
             for role, spec in req.objects.items():
                 if spec.category not in CATEGORIES:
                     raise InvalidArgument(f"objects[{role!r}].category: unknown {spec.category!r}; known: {', '.join(CATEGORIES)}")

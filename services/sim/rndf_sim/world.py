@@ -143,12 +143,18 @@ class World:
     def __init__(self, with_robot: bool = True, cameras: list[Camera] | None = None) -> None:
         self.client = pb.connect(pb.DIRECT)
         pb.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
+        self.with_robot = with_robot
+        self.cameras = cameras if cameras is not None else default_cameras()
+        self._build()
+
+    def _build(self) -> None:
+        """The table, the ground and the robot at home, in an empty simulation."""
         pb.setGravity(0, 0, -9.81, physicsClientId=self.client)
         pb.setPhysicsEngineParameter(numSolverIterations=100, physicsClientId=self.client)
         self.plane = pb.loadURDF("plane.urdf", physicsClientId=self.client)
         self.table = pb.loadURDF("table/table.urdf", [0.55, 0, 0], useFixedBase=True, physicsClientId=self.client)
         self.robot = None
-        if with_robot:
+        if self.with_robot:
             self.robot = pb.loadURDF(
                 "franka_panda/panda.urdf",
                 list(ROBOT_BASE),
@@ -171,10 +177,16 @@ class World:
                 physicsClientId=self.client,
             )
             pb.changeConstraint(fingers, gearRatio=-1, erp=0.1, maxForce=50, physicsClientId=self.client)
-        self.cameras = cameras if cameras is not None else default_cameras()
         self.objects: dict[str, int] = {}
         if self.robot is not None:
             self.reset_robot(HOME, 0.08)
+
+    def rebuild(self) -> None:
+        """A fresh simulation with nothing on the table: what happens next depends on nothing
+        that happened before (removing bodies keeps the engine's caches and counters: the same
+        scene reset twice on one world settled and rendered differently)."""
+        pb.resetSimulation(physicsClientId=self.client)
+        self._build()
 
     def close(self) -> None:
         pb.disconnect(self.client)

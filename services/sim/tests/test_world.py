@@ -140,3 +140,36 @@ def test_a_mugs_handle_and_a_racks_peg_collide_as_their_meshes_are(world):
     finally:
         pb.removeBody(probe, physicsClientId=world.client)
         world.remove("A")
+
+
+def test_the_same_scene_reset_twice_settles_and_renders_the_same():
+    """A reset rebuilds the simulation: right after the same scene, and after others (bodies
+    added and removed, the arm moved), the same request gives the same poses and depth images,
+    to the bit (on one world kept across resets they differed by about 0.1 mm)."""
+    core = SimCore(World())
+    T = np.eye(4)
+    T[:3, 3] = [0.55, 0.15, 0.627]
+    request = ResetRequest({"A": ObjectSpec("mug", 1003, pose=Pose(T)), "B": ObjectSpec("bowl", 1004, pose=Pose(T @ _shifted(-0.3)))})
+
+    def scene() -> tuple[dict, list[np.ndarray]]:
+        reply = core.reset(request)
+        return {r: p.matrix for r, p in reply.poses.items()}, [f.depth for f in core.capture(CaptureRequest(cameras=2)).frames]
+
+    first = scene()
+    seen = [scene()]
+    core.reset(ResetRequest({"A": ObjectSpec("bottle", 1005, pose=Pose(T))}))
+    core.world.reset_robot([0.3, 0.2, 0.0, -2.0, 0.0, 2.0, 0.5], 0.04)
+    core.world.step(0.5)
+    seen.append(scene())
+    for poses, depth in seen:
+        for role in ("A", "B"):
+            np.testing.assert_array_equal(first[0][role], poses[role])
+        for a, b in zip(first[1], depth, strict=True):
+            np.testing.assert_array_equal(a, b)
+    core.world.close()
+
+
+def _shifted(dy: float) -> np.ndarray:
+    T = np.eye(4)
+    T[1, 3] = dy
+    return T

@@ -24,24 +24,34 @@ from scipy.spatial.transform import Rotation
 
 from rndf_protocol.messages import transform_points
 
-PEG_SEARCH_RADII_M = (0.03, 0.022, 0.016)  # smaller balls when a rack's post or a peg root crowds the first
+# smaller balls when a rack's post or a peg root crowds the first; a larger one last, for a peg
+# as thick as the paper's (12.5 mm radius: in a 3 cm ball it is hardly longer than wide)
+PEG_SEARCH_RADII_M = (0.03, 0.022, 0.016, 0.045)
 PEG_ELONGATION = 4.0  # the main axis's variance over the next one's: a peg, not a blob
-PEG_REFIT_RADIUS_M = 0.008  # peg surface points lie within a peg's radius (<= 7 mm) of its axis
-PEG_REFIT_HALF_LENGTH_M = 0.04  # along the axis, either side of the fit's middle
+# peg surface points lie within its radius of its axis: the radius is measured from the points
+# (the median distance from the first fit's axis), the refit takes those within it and a margin
+PEG_REFIT_MARGIN_M = 0.003
+PEG_RADIUS_RANGE_M = (0.005, 0.03)  # a measured radius is kept within this (a few points, a blur)
+PEG_REFIT_HALF_LENGTH_M = 0.025  # along the axis, either side of where B is (more of a thick peg reaches the post)
 THREAD_REACH_M = 0.009  # the most a place is moved across its peg, each way (a larger move can slip the handle off it)
 THREAD_COARSE_M = 0.003  # the cloud's point spacing; then 1 mm either side of the best
 THREAD_NEAR_M = 0.02  # B's points farther than this from A at the place do not set the least clearance
 THREAD_BOUND_M = 0.012  # gaps past this are all clear alike (a bounded nearest-point query is much quicker)
 
 
-def peg_line(A: np.ndarray, B_placed: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """The thin part of A that B is placed on (a peg through a mug's handle), as a point on its
-    axis beside B and the axis's direction, pointing away from A's middle: the main axis of A's
+class PegLine(NamedTuple):
+    point: np.ndarray  # (3,) on the peg's axis, beside B
+    axis: np.ndarray  # (3,) unit, pointing away from A's middle
+    radius: float  # m, measured from A's points
+
+
+def peg_line(A: np.ndarray, B_placed: np.ndarray) -> PegLine | None:
+    """The thin part of A that B is placed on (a peg through a mug's handle): the main axis of A's
     points near the ten nearest B (in the first of `PEG_SEARCH_RADII_M` where those are
-    elongated), refitted to the points within `PEG_REFIT_RADIUS_M` of it (a rack's post near the
-    root tilts the first fit by 4-9 deg); None when B is not that near A or no peg is found (a
-    line through the most points of the ball picked the post over the peg in 9 of 77 saved rack
-    scenes: no answer is safer than a wrong one)."""
+    elongated), refitted to the points within the peg's measured radius of it (a rack's post near
+    the root tilts the first fit by 4-9 deg); None when B is not that near A or no peg is found
+    (a line through the most points of the ball picked the post over the peg in 9 of 77 saved
+    rack scenes: no answer is safer than a wrong one)."""
     gap, _ = cKDTree(B_placed).query(A)
     nearest = np.argsort(gap)[:10]
     if gap[nearest[0]] > 0.03:
@@ -56,12 +66,10 @@ def peg_line(A: np.ndarray, B_placed: np.ndarray) -> tuple[np.ndarray, np.ndarra
             break
     else:
         return None
+    radius = float(np.clip(np.median(_radial(local, middle, axis)), *PEG_RADIUS_RANGE_M))
     for _ in range(3):
-        offset = A - middle
-        along = offset @ axis
-        on_peg = A[
-            (np.linalg.norm(offset - along[:, None] * axis, axis=1) < PEG_REFIT_RADIUS_M) & (np.abs(along) < PEG_REFIT_HALF_LENGTH_M)
-        ]
+        along = (A - middle) @ axis - (centre - middle) @ axis  # about where B is, not the ball's middle (the post's side)
+        on_peg = A[(_radial(A, middle, axis) < radius + PEG_REFIT_MARGIN_M) & (np.abs(along) < PEG_REFIT_HALF_LENGTH_M)]
         if len(on_peg) < 8:
             break
         middle, refit, _ = _main_axis(on_peg)
@@ -69,7 +77,13 @@ def peg_line(A: np.ndarray, B_placed: np.ndarray) -> tuple[np.ndarray, np.ndarra
     outward = centre - A.mean(0)
     outward[2] = 0.0
     axis = axis if axis @ outward >= 0 else -axis
-    return middle + ((centre - middle) @ axis) * axis, axis
+    return PegLine(middle + ((centre - middle) @ axis) * axis, axis, radius)
+
+
+def _radial(points: np.ndarray, point: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """(N, 3) -> (N,): each point's distance from the line through `point` along unit `axis`."""
+    offset = points - point
+    return np.linalg.norm(offset - (offset @ axis)[:, None] * axis, axis=1)
 
 
 def _main_axis(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -274,7 +288,7 @@ def squared_on_peg(T_B: np.ndarray, A: np.ndarray, B: np.ndarray, hole: tuple[np
     peg = peg_line(A, centre[None])
     if peg is None:
         return None
-    point, axis = peg
+    point, axis, radius = peg
     normal = T_B[:3, :3] @ hole[1]
     normal = normal if normal @ axis >= 0 else -normal  # a hole goes through both ways
     turn_axis = np.cross(normal, axis)
@@ -285,9 +299,8 @@ def squared_on_peg(T_B: np.ndarray, A: np.ndarray, B: np.ndarray, hole: tuple[np
     on_axis = point + ((centre - point) @ axis) * axis
     turn[:3, 3] = on_axis - turn[:3, :3] @ centre
     squared = turn @ T_B
-    offset = A - point
-    along = offset @ axis
-    on_peg = np.linalg.norm(offset - along[:, None] * axis, axis=1) < PEG_REFIT_RADIUS_M
+    along = (A - point) @ axis
+    on_peg = _radial(A, point, axis) < radius + PEG_REFIT_MARGIN_M
     if on_peg.all():
         return Seat(squared, axis, True)
     rest = cKDTree(A[~on_peg])
