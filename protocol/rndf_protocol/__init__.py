@@ -5,6 +5,7 @@ from rndf_protocol.codec import MAX_MESSAGE_BYTES, SCHEMA_VERSION, decode, encod
 from rndf_protocol.errors import (
     DeadlineExceeded,
     ErrorCode,
+    Infeasible,
     Internal,
     InvalidArgument,
     NotFound,
@@ -19,6 +20,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "DeadlineExceeded",
     "ErrorCode",
+    "Infeasible",
     "Internal",
     "InvalidArgument",
     "NotFound",

@@ -11,6 +11,7 @@ class ErrorCode(StrEnum):
     UNAVAILABLE = "UNAVAILABLE"
     DEADLINE_EXCEEDED = "DEADLINE_EXCEEDED"
     UNIMPLEMENTED = "UNIMPLEMENTED"
+    INFEASIBLE = "INFEASIBLE"
     INTERNAL = "INTERNAL"
 
 
@@ -47,12 +48,19 @@ class Unimplemented(RndfError):
     code = ErrorCode.UNIMPLEMENTED
 
 
+class Infeasible(RndfError):
+    """The request is well formed but no placement can work with these objects (a handle's hole
+    narrower than the peg it would hang on); the message says why. Retrying will not help."""
+
+    code = ErrorCode.INFEASIBLE
+
+
 class Internal(RndfError):
     code = ErrorCode.INTERNAL
 
 
 ERROR_TYPES: dict[ErrorCode, type[RndfError]] = {
-    cls.code: cls for cls in (InvalidArgument, NotFound, Unavailable, DeadlineExceeded, Unimplemented, Internal)
+    cls.code: cls for cls in (InvalidArgument, NotFound, Unavailable, DeadlineExceeded, Unimplemented, Infeasible, Internal)
 }
 
 

@@ -5,6 +5,7 @@ the solver's last step that seats its hangs with them."""
 import warnings
 
 import numpy as np
+import pytest
 
 from rndf_protocol.messages import Pose, Solution, transform_points
 from rndf_solver.pegs import THREAD_REACH_M, peg_line, threading_shift
@@ -264,12 +265,37 @@ def test_a_mugs_handle_hole_is_found_from_its_cloud():
 
     for instance, yaw in ((1000, 0.0), (1041, 130.0), (1107, -75.0)):
         cloud, centre, axis, _ = _mug_cloud(instance, yaw)
-        found_centre, found_axis = handle_hole(cloud)
+        found_centre, found_axis, _ = handle_hole(cloud)
         assert np.degrees(np.arccos(abs(found_axis @ axis))) < 6.0
         error = found_centre - centre
         out = np.cross(axis, [0.0, 0.0, 1.0])  # the handle's direction, horizontal
         assert abs(error @ out) < 2e-3 and abs(error @ axis) < 3e-3, "in reach and across, as the generator put it"
         assert abs(error[2]) < 8e-3, "in height: the hole is 2.4 cm tall or more"
+
+
+def test_a_mugs_handle_hole_span_is_what_a_peg_must_pass():
+    """The hole's span as the cloud shows it: the generator keeps every hole's clear span above
+    about 18 mm, and no mug's handle reaches 5 cm."""
+    from rndf_solver.pegs import handle_hole
+
+    for instance, yaw in ((1000, 0.0), (1041, 130.0), (1107, -75.0)):
+        span = handle_hole(_mug_cloud(instance, yaw)[0]).span
+        assert 0.015 < span < 0.05, (instance, span)
+
+
+def test_a_hang_whose_hole_is_narrower_than_every_peg_is_infeasible_with_the_reason():
+    """On a peg as thick as the mug's hole is wide, no hang can work: the solve says so, with
+    both sizes, instead of returning a pose that fails in physics; on the thin peg it seats."""
+    from rndf_protocol import Infeasible
+    from rndf_solver.pegs import handle_hole
+    from rndf_solver.relational import SolveConfig
+
+    T_B, upright, _, _ = _tilted_hang()
+    span = handle_hole(upright).span
+    thick = _rack(post_radius=0.025, peg_radius=min(0.028, span / 2 + 0.004))
+    with pytest.raises(Infeasible, match=r"no feasible placement: B's handle hole is at most \d+ mm across.* \d+ mm thick"):
+        _solve_scripted_hang([T_B], upright, SolveConfig(solutions=1), rack=thick)
+    assert _solve_scripted_hang([T_B], upright, SolveConfig(solutions=1)).scores["squared_on_peg"] == 1.0
 
 
 def _cup() -> np.ndarray:
@@ -354,15 +380,15 @@ def test_a_handle_hole_is_found_in_a_mug_in_any_pose():
     for seed in range(3):
         turn = np.eye(4)
         turn[:3, :3] = Rotation.random(random_state=seed).as_matrix()
-        found_centre, found_axis = handle_hole(transform_points(turn, cloud))
+        found_centre, found_axis, _ = handle_hole(transform_points(turn, cloud))
         assert np.linalg.norm(found_centre - transform_points(turn, centre[None])[0]) < 6e-3
         assert np.degrees(np.arccos(abs(found_axis @ (turn[:3, :3] @ axis)))) < 15.0
 
 
-def _solve_scripted_hang(stage_B: list[np.ndarray], upright: np.ndarray, cfg, hangs: bool = True):
+def _solve_scripted_hang(stage_B: list[np.ndarray], upright: np.ndarray, cfg, hangs: bool = True, rack: np.ndarray | None = None):
     """The solver on a hang task (rack A, mug B) whose stage A puts the task frame at the origin
     and whose stage B returns the poses Q = T_B^-1 for `stage_B`'s T_Bs, best first; B's cloud
-    `upright`, A the test rack."""
+    `upright`, A the test rack (or `rack`)."""
     from rndf_protocol.messages import LocalizeReply
     from rndf_solver.relational import solve
     from rndf_solver.taskfile import CompiledTask
@@ -375,7 +401,7 @@ def _solve_scripted_hang(stage_B: list[np.ndarray], upright: np.ndarray, cfg, ha
 
     X = np.zeros((8, 3))
     task = CompiledTask("hang", {"A": "rack", "B": "mug"}, X, X, np.zeros((8, 4)), np.zeros((8, 4)), "v", hangs=hangs)
-    return solve(task, {"A": _rack(), "B": upright}, Scripted(), cfg)
+    return solve(task, {"A": _rack() if rack is None else rack, "B": upright}, Scripted(), cfg)
 
 
 def test_the_solver_squares_a_hang_it_solved_beside_a_peg():

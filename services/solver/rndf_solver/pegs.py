@@ -24,10 +24,11 @@ from scipy.spatial.transform import Rotation
 
 from rndf_protocol.messages import transform_points
 
-# smaller balls when a rack's post or a peg root crowds the first; a larger one last, for a peg
-# as thick as the paper's (12.5 mm radius: in a 3 cm ball it is hardly longer than wide)
-PEG_SEARCH_RADII_M = (0.03, 0.022, 0.016, 0.045)
-PEG_ELONGATION = 4.0  # the main axis's variance over the next one's: a peg, not a blob
+# (ball radius, the elongation that makes a peg there: the main axis's variance over the next
+# one's): smaller balls when a rack's post or a peg root crowds the first; larger ones last, for
+# pegs as thick as the paper's (up to 12.5 mm radius, hardly longer than wide in a 3 cm ball; a
+# 15 mm peg near its tip reached 3.3-3.5 in 4.5-6 cm balls)
+PEG_SEARCH = ((0.03, 4.0), (0.022, 4.0), (0.016, 4.0), (0.045, 3.0), (0.06, 3.0))
 # peg surface points lie within its radius of its axis: the radius is measured from the points
 # (the median distance from the first fit's axis), the refit takes those within it and a margin
 PEG_REFIT_MARGIN_M = 0.003
@@ -47,7 +48,7 @@ class PegLine(NamedTuple):
 
 def peg_line(A: np.ndarray, B_placed: np.ndarray) -> PegLine | None:
     """The thin part of A that B is placed on (a peg through a mug's handle): the main axis of A's
-    points near the ten nearest B (in the first of `PEG_SEARCH_RADII_M` where those are
+    points near the ten nearest B (in the first ball of `PEG_SEARCH` where those are
     elongated), refitted to the points within the peg's measured radius of it (a rack's post near
     the root tilts the first fit by 4-9 deg); None when B is not that near A or no peg is found
     (a line through the most points of the ball picked the post over the peg in 9 of 77 saved
@@ -57,12 +58,12 @@ def peg_line(A: np.ndarray, B_placed: np.ndarray) -> PegLine | None:
     if gap[nearest[0]] > 0.03:
         return None
     centre = A[nearest].mean(0)
-    for radius in PEG_SEARCH_RADII_M:
+    for radius, elongated in PEG_SEARCH:
         local = A[np.linalg.norm(A - centre, axis=1) < radius]
         if len(local) < 8:
             return None
         middle, axis, elongation = _main_axis(local)
-        if elongation >= PEG_ELONGATION:
+        if elongation >= elongated:
             break
     else:
         return None
@@ -179,7 +180,14 @@ def body_axis(B: np.ndarray) -> np.ndarray:
     return best
 
 
-def handle_hole(B: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+class Hole(NamedTuple):
+    centre: np.ndarray  # (3,) in B's cloud's frame
+    axis: np.ndarray  # (3,) unit, through the hole
+    span: float  # m: the narrower of its clear height and reach as the cloud shows them (a cloud
+    # misses points, never adds them, so the hole is no wider than this)
+
+
+def handle_hole(B: np.ndarray) -> Hole | None:
     """(centre, axis) of the hole in a mug's handle, from its cloud (N, 3) in any pose: the cloud
     turned upright about its `body_axis` (one within AXIS_UPRIGHT_DEG of vertical is taken as
     upright), the hole found there (`_upright_handle_hole`) and turned back."""
@@ -193,10 +201,10 @@ def handle_hole(B: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
             return _upright_handle_hole(B)
         up, _ = Rotation.align_vectors([[0.0, 0.0, 1.0]], [axis])
         hole = _upright_handle_hole(up.apply(B))
-    return None if hole is None else (up.inv().apply(hole[0]), up.inv().apply(hole[1]))
+    return None if hole is None else Hole(up.inv().apply(hole.centre), up.inv().apply(hole.axis), hole.span)
 
 
-def _upright_handle_hole(B: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+def _upright_handle_hole(B: np.ndarray) -> Hole | None:
     """(centre, axis) of the hole in the handle of a mug standing upright, from its cloud (N, 3).
     The body's axis is the centre of the circle fitted to the points' horizontal positions
     (refitted to the points near it); seen from above, the handle is the narrow bump on the
@@ -244,20 +252,21 @@ def _upright_handle_hole(B: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     view = (side < HOLE_HANDLE_SIDE_M) & (rho > body_reach - 0.01)
     rho_c = 0.5 * (body_reach + np.percentile(reach[handle], 95) - HOLE_THICKNESS_M)
     z_c = 0.5 * (z[handle].min() + z[handle].max())
+    height = reach_span = np.inf  # no gap seen: nothing says the hole is narrow
     for _ in range(2):
-        z_c = _widest_gap(z[view & (np.abs(rho - rho_c) < HOLE_SLICE_M)], z_c)
-        rho_c = _widest_gap(rho[view & (np.abs(z - z_c) < HOLE_SLICE_M)], rho_c)
-    return np.array([*(centre + rho_c * out), z_c]), np.array([across[0], across[1], 0.0])
+        z_c, height = _widest_gap(z[view & (np.abs(rho - rho_c) < HOLE_SLICE_M)], z_c)
+        rho_c, reach_span = _widest_gap(rho[view & (np.abs(z - z_c) < HOLE_SLICE_M)], rho_c)
+    return Hole(np.array([*(centre + rho_c * out), z_c]), np.array([across[0], across[1], 0.0]), float(min(height, reach_span)))
 
 
-def _widest_gap(values: np.ndarray, otherwise: float) -> float:
-    """The middle of the widest gap between sorted `values`, or `otherwise` where none is
-    HOLE_MIN_GAP_M wide."""
+def _widest_gap(values: np.ndarray, otherwise: float) -> tuple[float, float]:
+    """The middle and width of the widest gap between sorted `values`, or (`otherwise`, inf)
+    where none is HOLE_MIN_GAP_M wide."""
     v = np.sort(values)
     if len(v) < 2:
-        return otherwise
+        return otherwise, np.inf
     k = int(np.argmax(np.diff(v)))
-    return float(0.5 * (v[k] + v[k + 1])) if v[k + 1] - v[k] >= HOLE_MIN_GAP_M else otherwise
+    return (float(0.5 * (v[k] + v[k + 1])), float(v[k + 1] - v[k])) if v[k + 1] - v[k] >= HOLE_MIN_GAP_M else (otherwise, np.inf)
 
 
 SEAT_CLEAR_M = 0.004  # a squared B this far from all of A but the peg does not touch it
@@ -272,9 +281,11 @@ class Seat(NamedTuple):
     T_B: np.ndarray  # (4, 4) B's motion, its handle hole on the peg
     axis: np.ndarray  # (3,) the peg's axis, pointing away from A's middle
     clear: bool  # B's points stay SEAT_CLEAR_M from all of A but the peg
+    fits: bool  # the hole, as seen, is wider than the peg is thick
+    peg_radius: float  # m, as measured
 
 
-def squared_on_peg(T_B: np.ndarray, A: np.ndarray, B: np.ndarray, hole: tuple[np.ndarray, np.ndarray] | None) -> Seat | None:
+def squared_on_peg(T_B: np.ndarray, A: np.ndarray, B: np.ndarray, hole: Hole | None) -> Seat | None:
     """T_B turned and moved so that B's handle hole faces along the peg it is on, its centre on
     the peg's axis: the least turn, about the hole's centre, that brings the hole's
     axis along the peg's, then the move across the peg; then, where B's points would meet A's
@@ -284,12 +295,13 @@ def squared_on_peg(T_B: np.ndarray, A: np.ndarray, B: np.ndarray, hole: tuple[np
     its `handle_hole`. None when B has no handle found or its hole is by no peg of A."""
     if hole is None:
         return None
-    centre = transform_points(T_B, hole[0][None])[0]
+    centre = transform_points(T_B, hole.centre[None])[0]
     peg = peg_line(A, centre[None])
     if peg is None:
         return None
     point, axis, radius = peg
-    normal = T_B[:3, :3] @ hole[1]
+    fits = 2 * radius < hole.span
+    normal = T_B[:3, :3] @ hole.axis
     normal = normal if normal @ axis >= 0 else -normal  # a hole goes through both ways
     turn_axis = np.cross(normal, axis)
     angle = np.arctan2(np.linalg.norm(turn_axis), normal @ axis)
@@ -302,12 +314,12 @@ def squared_on_peg(T_B: np.ndarray, A: np.ndarray, B: np.ndarray, hole: tuple[np
     along = (A - point) @ axis
     on_peg = _radial(A, point, axis) < radius + PEG_REFIT_MARGIN_M
     if on_peg.all():
-        return Seat(squared, axis, True)
+        return Seat(squared, axis, True, fits, radius)
     rest = cKDTree(A[~on_peg])
     placed = transform_points(squared, B)
     room = along[on_peg].max() - SEAT_TIP_MARGIN_M - (on_axis - point) @ axis  # to the tip, for the hole
     for slide in np.arange(0.0, min(SEAT_SLIDE_M, room) + 1e-9, SEAT_SLIDE_STEP_M):
         if rest.query(placed + slide * axis, distance_upper_bound=SEAT_CLEAR_M)[0].min() >= SEAT_CLEAR_M:
             squared[:3, 3] += slide * axis
-            return Seat(squared, axis, True)
-    return Seat(squared, axis, False)
+            return Seat(squared, axis, True, fits, radius)
+    return Seat(squared, axis, False, fits, radius)

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rndf_protocol.errors import InvalidArgument
+from rndf_protocol.errors import Infeasible, InvalidArgument
 from rndf_protocol.messages import (
     Demo,
     DescriptorsRequest,
@@ -284,6 +284,13 @@ def solve(
         # that seat at all: by energy alone, 6 in 100 upright racks' best was 22-62 mm off every
         # peg where one within 2 % of its energy seated (docs/DESIGN.md "Solver")
         seats = [squared_on_peg(T, clouds["A"], clouds["B"], hole) for T in candidates]
+        seated = [s for s in seats if s is not None]
+        if seated and not any(s.fits for s in seated):
+            thinnest = min(2 * s.peg_radius for s in seated)
+            raise Infeasible(
+                f"no feasible placement: B's handle hole is at most {hole.span * 1e3:.0f} mm across, and every peg of A "
+                f"it would hang on is {thinnest * 1e3:.0f} mm thick or more"
+            )
         seat_rank = np.array([2 if s is None else 0 if s.clear else 1 for s in seats])
         first = np.argsort(seat_rank, kind="stable")
         candidates = np.stack([T if s is None else s.T_B for T, s in zip(candidates, seats, strict=True)])[first]
