@@ -18,6 +18,9 @@ fi
 [ -x "$VENV/bin/python" ] || "$PYTHON" -m venv "$VENV"
 "$VENV/bin/python" -m pip install -q --upgrade pip
 "$VENV/bin/python" -m pip install -q torch==2.13.0
+# open3d's CPU build (a quarter of the size: no CUDA libraries) replaces the full one, which
+# installs into the same folder
+if "$VENV/bin/python" -m pip show -q open3d >/dev/null 2>&1; then "$VENV/bin/python" -m pip uninstall -q -y open3d; fi
 "$VENV/bin/python" -m pip install -q -r requirements-dev.txt \
   -e protocol -e clients -e clients/harness \
   -e services/perception -e services/descriptor -e services/solver \

@@ -53,7 +53,7 @@ def test_health_gated_and_dockerfile_entry_exists(name):
     assert cmd in _console_scripts(REPO / "services" / name), f"{dockerfile.name}: CMD {cmd} is no console script"
     assert cmd == svc["command"][0]
     # each image installs only the wire contract and its own service (and torch's CPU wheel)
-    copied = set(re.findall(r"^COPY (\S+)", text, re.M))
+    copied = set(re.findall(r"^COPY (?!--from)(\S+)", text, re.M))
     assert copied == {"protocol", f"services/{name}"} | ({"deploy/wheels"} if name in ("descriptor", "solver") else set())
     for source in copied:
         assert (REPO / source).is_dir()
@@ -85,7 +85,7 @@ def test_each_image_copies_every_rndf_package_its_service_needs(name):
         if package not in needed:
             needed.add(package)
             todo += packages[package][1]
-    copied = set(re.findall(r"^COPY (\S+)", (REPO / COMPOSE["services"][name]["build"]["dockerfile"]).read_text(), re.M))
+    copied = set(re.findall(r"^COPY (?!--from)(\S+)", (REPO / COMPOSE["services"][name]["build"]["dockerfile"]).read_text(), re.M))
     missing = {package for package in needed if str(packages[package][0]) not in copied}
     assert not missing, f"{name}'s image does not copy {sorted(missing)}"
     assert "rndf-client" not in needed and "rndf-harness" not in needed, "a service needs no client-side package"

@@ -1,6 +1,6 @@
 # rndf-grasp: the wire contract plus this service's own dependencies, nothing else.
 # BASE: python:3.11-slim where a registry can be pulled from; `make compose-check` builds one from
-# Debian packages (deploy/compose_check.py) and passes it here.
+# Debian packages (rndf_harness/compose_check.py) and passes it here.
 ARG BASE=python:3.11-slim
 FROM ${BASE}
 RUN apt-get update && apt-get install -y --no-install-recommends libusb-1.0-0 libgomp1 libgl1 libegl1 libglib2.0-0 && rm -rf /var/lib/apt/lists/*

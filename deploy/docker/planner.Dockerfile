@@ -1,6 +1,6 @@
 # rndf-planner: the wire contract plus this service's own dependencies, nothing else.
 # BASE: python:3.11-slim where a registry can be pulled from; `make compose-check` builds one from
-# Debian packages (deploy/compose_check.py) and passes it here.
+# Debian packages (rndf_harness/compose_check.py) and passes it here.
 ARG BASE=python:3.11-slim
 FROM ${BASE}
 WORKDIR /app

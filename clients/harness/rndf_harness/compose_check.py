@@ -83,6 +83,8 @@ def base_image() -> str:
             timeout=3600,
         )
         _run(["chroot", root, "python3", "-m", "venv", "/opt/venv"])
+        for cache in ("var/cache/apt/archives", "var/lib/apt/lists"):  # the packages' own .debs: 100+ MB
+            _run(["find", str(Path(root) / cache), "-type", "f", "-delete"])
         # pip in the images reaches the registry the way pip here does: through this CA bundle
         shutil.copyfile("/etc/ssl/certs/ca-certificates.crt", Path(root) / "etc/ssl/certs/ca-certificates.crt")
         changes = [

@@ -116,10 +116,56 @@ def success_cells(results_dir: Path) -> dict[tuple[str, str], dict[str, dict]]:
         if f.get("cameras", 4) != 4:
             column += f" {f['cameras']} cam"
         if f.get("objects", "procedural") != "procedural":
-            column += " real objects"
+            column += f" {object_set(f['objects'])}"
         columns = cells.setdefault((f["task"], f["setting"]), {})
         columns[column] = _pooled(columns.get(column), f, path)
     return cells
+
+
+def object_set(objects: str) -> str:
+    """A record's `objects` as a column name: "in-family", a procedural family's set (e.g.
+    "rack=paper:hard"), or "real objects" for meshes from folders."""
+    if objects == "procedural":
+        return "in-family"
+    families = [item for item in objects.split() if "=" in item and "/" not in item.split("=", 1)[1]]
+    return " ".join(families) if families else "real objects"
+
+
+def generalisation_table(results_dir: Path) -> str:
+    """Per task and object set, the full solver's success upright and arbitrary, and its misses by
+    reason: how far it carries beyond the objects its models were trained on."""
+    cells: dict[tuple[str, str], dict[str, dict]] = {}
+    misses: dict[tuple[str, str], dict[str, int]] = {}
+    for path in sorted(results_dir.glob("success_*.json")):
+        f = json.loads(path.read_text())["figures"]
+        plain = f.get("method", "rndf") == "rndf" and f.get("ablation", "none") == "none" and f.get("cameras", 4) == 4
+        if not plain or f.get("keypoint_noise", 0.0):
+            continue
+        row = (f["task"], object_set(f.get("objects", "procedural")))
+        by_setting = cells.setdefault(row, {})
+        by_setting[f["setting"]] = _pooled(by_setting.get(f["setting"]), f, path)
+        counted = misses.setdefault(row, {})
+        for reason, count in f.get("reasons", {}).items():
+            if reason != "ok":
+                key = f"{f['setting']} {reason[:80]}"
+                counted[key] = counted.get(key, 0) + count
+    if not any(objects != "in-family" for _, objects in cells):
+        return ""
+    lines = ["| task | objects | upright | arbitrary | misses (setting, reason: count) |", "|---|---|---|---|---|"]
+    for (task, objects), by_setting in sorted(cells.items(), key=lambda kv: (kv[0][0], kv[0][1] != "in-family", kv[0][1])):
+        rates = [
+            f"{_percent(by_setting[s]['success_rate'])} ({by_setting[s]['trials']})" if s in by_setting else ""
+            for s in ("upright", "arbitrary")
+        ]
+        reasons = ", ".join(f"{k}: {n}" for k, n in sorted(misses.get((task, objects), {}).items(), key=lambda kv: -kv[1]))
+        lines.append(f"| {task} | {objects} | {rates[0]} | {rates[1]} | {reasons} |")
+    return (
+        "\n## Generalisation: beyond the objects the models were trained on\n\nThe full solver's success in % "
+        "(trials) on in-family test instances, on the R-NDF paper's rack sets (`rndf eval --objects "
+        "rack=paper:easy|paper:medium|paper:hard`, test ids its models never saw) and on the real scanned meshes "
+        "in assets/real-meshes; the misses by the judge's first failed check (`failed` lists them, `INFEASIBLE` is "
+        "the solver saying no hang can fit).\n\n" + "\n".join(lines) + "\n"
+    )
 
 
 def success_table(results_dir: Path) -> str:
@@ -248,7 +294,13 @@ def recordings_list(results_dir: Path) -> str:
 
 
 def render(results_dir: Path) -> str:
-    parts = [HEADER, success_table(results_dir), keypoint_noise_table(results_dir), recordings_list(results_dir)]
+    parts = [
+        HEADER,
+        success_table(results_dir),
+        generalisation_table(results_dir),
+        keypoint_noise_table(results_dir),
+        recordings_list(results_dir),
+    ]
     for path in sorted(results_dir.glob("*.json")):
         rec = json.loads(path.read_text())
         parts.append(f"\n## {rec['title']}\n\n`{rec['command']}` — {rec['date']}\n")
