@@ -59,6 +59,9 @@ services:
     build:
       <<: *build
       dockerfile: deploy/docker/descriptor.Dockerfile
+      args:
+        BASE: ${RNDF_BASE_IMAGE:-python:3.11-slim}
+        TORCH_INDEX_URL: ${TORCH_INDEX_URL-https://download.pytorch.org/whl/cpu}  # empty: deploy/wheels, then PyPI
     image: rndf/descriptor:0.1.0
     command: ["rndf-descriptor"]
     environment:
@@ -76,6 +79,9 @@ services:
     build:
       <<: *build
       dockerfile: deploy/docker/solver.Dockerfile
+      args:
+        BASE: ${RNDF_BASE_IMAGE:-python:3.11-slim}
+        TORCH_INDEX_URL: ${TORCH_INDEX_URL-https://download.pytorch.org/whl/cpu}  # empty: deploy/wheels, then PyPI
     image: rndf/solver:0.1.0
     command: ["rndf-solver"]
     environment:

@@ -155,7 +155,8 @@ class Compose:
     def __init__(self, command: list[str], secure: bool) -> None:
         files = ["-f", "docker-compose.yml"] + (["-f", "docker-compose.secure.yml"] if secure else [])
         self.command = [*command, "-p", PROJECT, *files]
-        self.env = {"RNDF_BASE_IMAGE": BASE_IMAGE}
+        # no CPU wheel index is reachable here: torch comes from deploy/wheels (`cpu_torch_wheel`)
+        self.env = {"RNDF_BASE_IMAGE": BASE_IMAGE, "TORCH_INDEX_URL": os.environ.get("TORCH_INDEX_URL", "")}
 
     def __call__(self, *args: str, timeout: float = 3600) -> subprocess.CompletedProcess:
         return _run([*self.command, *args], timeout=timeout, env=self.env)
