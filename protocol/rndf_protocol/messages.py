@@ -415,6 +415,7 @@ class ObjectSpec:
     mesh_path: str = ""
     pose: Pose = field(default_factory=Pose.identity)
     fixed: bool = False
+    family: str = "ours"  # the procedural family `instance` is drawn from, e.g. a rack's "paper:hard"
 
 
 @dataclass

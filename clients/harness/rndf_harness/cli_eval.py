@@ -117,27 +117,37 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _object_sources(args: argparse.Namespace) -> dict | None:
-    """--objects CATEGORY=DIR|FAMILY ...: the user's meshes of those categories, or the test
-    instances of a procedural family (e.g. rack=paper:hard), replace the category's own."""
+def _object_sources(args: argparse.Namespace) -> dict[str, str | Path] | None:
+    """--objects CATEGORY=DIR|FAMILY ...: per category, a folder of the user's meshes or the name
+    of a procedural family (e.g. rack=paper:hard) to take instead of the category's own."""
     if not args.objects:
         return None
-    from rndf_sim.objects import CATEGORIES, families, load_mesh_directory
+    from rndf_sim.objects import CATEGORIES, families
 
-    out = {}
+    out: dict[str, str | Path] = {}
     for item in args.objects:
         category, _, source = item.partition("=")
         if category not in CATEGORIES or not source:
-            raise SystemExit(f"rndf eval: --objects takes CATEGORY=DIR|FAMILY with CATEGORY one of {', '.join(CATEGORIES)}, got {item!r}")
+            raise SystemExit(
+                f"rndf {args.command}: --objects takes CATEGORY=DIR|FAMILY with CATEGORY one of {', '.join(CATEGORIES)}, got {item!r}"
+            )
         if source in families(category):
             out[category] = source
         elif Path(source).is_dir():
-            out[category] = load_mesh_directory(source, category)
+            out[category] = Path(source).resolve()
         else:
             raise SystemExit(
-                f"rndf eval: --objects {item}: no folder {source!r}, and {category}'s families are {', '.join(families(category))}"
+                f"rndf {args.command}: --objects {item}: no folder {source!r}, and {category}'s families are {', '.join(families(category))}"
             )
     return out
+
+
+def _eval_objects(args: argparse.Namespace) -> dict | None:
+    """The eval's objects: a family by name, a folder's meshes loaded and repaired here."""
+    from rndf_sim.objects import load_mesh_directory
+
+    sources = _object_sources(args)
+    return None if sources is None else {c: s if isinstance(s, str) else load_mesh_directory(s, c) for c, s in sources.items()}
 
 
 def _record_dir(args: argparse.Namespace) -> Path | None:
@@ -163,7 +173,7 @@ def _run_eval(args: argparse.Namespace) -> dict:
             args.seed,
             _in_process_solver(args),
             args.cameras,
-            _object_sources(args),
+            _eval_objects(args),
             _record_dir(args),
         )
     else:
@@ -180,7 +190,7 @@ def _run_eval(args: argparse.Namespace) -> dict:
                 args.seed,
                 lambda req: call(session, keys.verb("solver", "solve"), req, SolveReply, 120.0),
                 args.cameras,
-                _object_sources(args),
+                _eval_objects(args),
                 _record_dir(args),
             )
         finally:
@@ -319,8 +329,12 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _demo(args: argparse.Namespace) -> int:
     from rndf_harness.demo import demo
+    from rndf_sim.objects import mesh_files
 
-    return demo(args.task, args.seed, args.json, args.connect, args.episodes, args.record_dir or None, args.save)
+    sources = _object_sources(args)
+    # the sim service loads a user's mesh itself: it is sent the file's path
+    objects = None if sources is None else {c: s if isinstance(s, str) else mesh_files(s) for c, s in sources.items()}
+    return demo(args.task, args.seed, args.json, args.connect, args.episodes, args.record_dir or None, args.save, objects)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -414,4 +428,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     de.add_argument("--record-dir", default="runs/demo", help="where each episode's Rerun .rrd goes ('' for none)")
     de.add_argument("--episodes", type=int, default=1, help="several episodes (seeds seed, seed+1, ...): per-stage success")
     de.add_argument("--save", default=None, help="with --episodes: save the summary for `rndf results`")
+    de.add_argument(
+        "--objects",
+        nargs="+",
+        default=[],
+        help="CATEGORY=DIR: your meshes of a category (e.g. mug=assets/real-meshes/mug); CATEGORY=FAMILY: a procedural family, e.g. rack=paper:hard",
+    )
     de.set_defaults(func=_demo)

@@ -99,19 +99,25 @@ class Episode:
         }
 
 
-def scene(task: str, seed: int) -> ResetRequest:
-    """Unseen (test-split) instances of the task's two categories, A left and B right of the arm."""
+def scene(task: str, seed: int, objects: dict[str, str | list[str]] | None = None) -> ResetRequest:
+    """Unseen (test-split) instances of the task's two categories, A left and B right of the arm.
+    `objects`: per category, a procedural family to draw from instead (e.g. "paper:hard"), or
+    the user's mesh files to take one of."""
     rel = relation(task)
-    cat_a, cat_b = rel.category_A, rel.category_B
     rng = np.random.default_rng(seed)
-    objects = {}
-    for role, category, y in (("A", cat_a, 0.18), ("B", cat_b, -0.18)):
+    specs = {}
+    for role, category, y in (("A", rel.category_A, 0.18), ("B", rel.category_B, -0.18)):
         T = np.eye(4)
         yaw = rng.uniform(0, 2 * np.pi)
         T[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
         T[:3, 3] = [WORKSPACE_CENTRE[0] + rng.uniform(-0.05, 0.05), y + rng.uniform(-0.03, 0.03), TABLE_HEIGHT + 0.002]
-        objects[role] = ObjectSpec(category, int(rng.choice(SPLITS["test"])), pose=Pose(T))
-    return ResetRequest(objects, seed)
+        instance = int(rng.choice(SPLITS["test"]))  # drawn whatever the source, so a seed places the same
+        source = (objects or {}).get(category, "ours")
+        if isinstance(source, str):
+            specs[role] = ObjectSpec(category, instance, pose=Pose(T), family=source)
+        else:
+            specs[role] = ObjectSpec(category, mesh_path=str(source[instance % len(source)]), pose=Pose(T))
+    return ResetRequest(specs, seed)
 
 
 RESET_TIMEOUT_S = 300.0
@@ -513,14 +519,16 @@ def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, time
     ep.run("place", lambda: _execute(session, final, timeout))
 
 
-def run_episode(session, task: str, seed: int, timeout: float = 60.0, recording: EpisodeRecording | None = None) -> Episode:
+def run_episode(
+    session, task: str, seed: int, timeout: float = 60.0, recording: EpisodeRecording | None = None, objects: dict | None = None
+) -> Episode:
     ep = Episode(task, seed, recording)
     rel = relation(task)
     cat_a, cat_b = rel.category_A, rel.category_B
     try:
         # a first reset of an instance decomposes its collision hulls (10-30 s, over 60 s on a
         # loaded machine: 7 of 20 bowl episodes timed out beside an eval), cached from then on
-        ep.run("scene", lambda: call(session, keys.verb("sim", "reset"), scene(task, seed), ResetReply, RESET_TIMEOUT_S))
+        ep.run("scene", lambda: call(session, keys.verb("sim", "reset"), scene(task, seed, objects), ResetReply, RESET_TIMEOUT_S))
         frames = ep.run("capture", lambda: call(session, keys.verb("sim", "capture"), CaptureRequest(cameras=4), CaptureReply, timeout))
         seg = ep.run(
             "perception",
@@ -592,6 +600,7 @@ def demo(
     episodes: int = 1,
     record_dir: str | None = "runs/demo",
     save: str | None = None,
+    objects: dict | None = None,
 ) -> int:
     from rndf_client.launcher import Launcher
 
@@ -618,7 +627,7 @@ def demo(
         progress = tqdm(total=episodes, desc=f"demo {task}", unit="episode", file=sys.stderr, disable=episodes == 1)
         for k in range(episodes):
             rec = EpisodeRecording(Path(record_dir) / f"{task}_seed{seed + k}.rrd", task, seed + k) if record_dir else None
-            eps.append(run_episode(session, task, seed + k, recording=rec))
+            eps.append(run_episode(session, task, seed + k, recording=rec, objects=objects))
             if rec is not None:
                 rec.close()
             progress.update()

@@ -44,7 +44,10 @@ class SimCore:
                     except FileNotFoundError:
                         raise NotFound(f"objects[{role!r}].mesh_path: {spec.mesh_path} does not exist") from None
                 elif spec.instance >= 0:
-                    obj = make_object(spec.category, spec.instance)
+                    try:
+                        obj = make_object(spec.category, spec.instance, spec.family)
+                    except ValueError as exc:  # an unknown family, named with the known ones
+                        raise InvalidArgument(f"objects[{role!r}].{exc}") from None
                 else:
                     raise InvalidArgument(f"objects[{role!r}]: give an instance id >= 0 or a mesh_path")
                 self.world.add_object(role, obj, spec.pose.matrix, fixed=spec.fixed)

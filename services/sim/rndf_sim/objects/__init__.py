@@ -133,7 +133,7 @@ def make_object(category: str, instance_id: int, family: str = "ours") -> Object
     )
 
 
-from rndf_sim.objects._user_mesh import load_mesh_directory, load_mesh_object  # noqa: E402
+from rndf_sim.objects._user_mesh import load_mesh_directory, load_mesh_object, mesh_files  # noqa: E402
 
 __all__ = [
     "CATEGORIES",
@@ -144,4 +144,5 @@ __all__ = [
     "load_mesh_directory",
     "load_mesh_object",
     "make_object",
+    "mesh_files",
 ]

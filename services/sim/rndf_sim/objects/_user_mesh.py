@@ -98,16 +98,23 @@ def load_mesh_object(path: str | Path, category: str, up_axis: str = "z", size_m
     )
 
 
-def load_mesh_directory(directory: str | Path, category: str) -> list:
-    """Every mesh under `directory` (recursively), with `manifest.json` entries applied by file name."""
+def mesh_files(directory: str | Path) -> list[Path]:
+    """Every mesh file under `directory` (recursively), in name order."""
     directory = Path(directory)
     if not directory.is_dir():
         raise ValueError(f"{directory}: not a directory")
-    manifest_path = directory / "manifest.json"
-    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
     files = sorted(p for p in directory.rglob("*") if p.suffix.lower() in MESH_SUFFIXES)
     if not files:
         raise ValueError(f"{directory}: no meshes ({', '.join(MESH_SUFFIXES)})")
+    return files
+
+
+def load_mesh_directory(directory: str | Path, category: str) -> list:
+    """Every mesh under `directory` (recursively), with `manifest.json` entries applied by file name."""
+    files = mesh_files(directory)
+    directory = Path(directory)
+    manifest_path = directory / "manifest.json"
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
     objects = []
     for f in files:
         entry = manifest.get(str(f.relative_to(directory)), manifest.get(f.name, {}))
