@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from rndf_sim.objects import CATEGORIES, SPLITS, load_mesh_directory, load_mesh_object, make_object
+from rndf_sim.objects import CATEGORIES, SPLITS, families, load_mesh_directory, load_mesh_object, make_object
 
 REAL_MESHES = Path(__file__).resolve().parents[3] / "assets" / "real-meshes"
 IDS = [0, 7, 1003]
@@ -133,6 +133,32 @@ def test_rack_families_are_distinct_seeded_and_named():
     assert families("mug") == ("ours",)
     with pytest.raises(ValueError, match="no family 'paper:easy'; known: ours"):
         make_object("mug", 0, "paper:easy")
+
+
+FAMILY_MEMBERS = [(c, f) for c in CATEGORIES for f in families(c) if f not in ("ours", "wide")]
+
+
+@pytest.mark.parametrize(("category", "family"), FAMILY_MEMBERS, ids=[f"{c}-{f}" for c, f in FAMILY_MEMBERS])
+def test_every_family_makes_watertight_objects_with_their_keypoints(category, family):
+    """Every family's instances are valid solids with the category's keypoints where a task
+    needs them: a container's floor centre has free space above it (in a compartment too)."""
+    for i in (1000, 1001):
+        obj = make_object(category, i, family)
+        assert obj.mesh.is_watertight and obj.mesh.is_volume, obj.name
+        assert set(make_object(category, 1000).keypoints) - {
+            k for k in make_object(category, 1000).keypoints if k.startswith("peg")
+        } <= set(obj.keypoints)
+        if category == "container":
+            assert obj.sdf(obj.keypoints["floor_centre"][None] + [0.0, 0.0, 0.01])[0] > 0.005, obj.name
+        assert len(obj.convex_parts) > 0
+
+
+def test_container_and_bottle_families_cover_the_sizes_users_bring():
+    """From an 8 cm pen holder to a 35 cm tote; flattened bottles and bottles with no neck."""
+    widths = [make_object("container", i, f).mesh.extents[:2].max() for f in ("pen_holder", "tote") for i in range(1000, 1010)]
+    assert min(widths) < 0.105 and max(widths) > 0.3
+    flat = [np.divide(*sorted(make_object("bottle", i, "flat").mesh.extents[:2])) for i in range(1000, 1010)]
+    assert max(flat) < 0.8, "flattened across"
 
 
 def test_a_rack_without_a_base_is_known_not_to_stand():

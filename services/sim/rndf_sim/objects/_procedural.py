@@ -225,11 +225,20 @@ def bowl(rng: np.random.Generator) -> Solid:
 
 
 def bottle(rng: np.random.Generator) -> Solid:
+    """rndf's own bottles: round, with a neck."""
     radius = rng.uniform(0.026, 0.042)
     height = rng.uniform(0.15, 0.26)
     shoulder = rng.uniform(0.55, 0.78)
     neck_r = rng.uniform(0.009, 0.015)
     neck_len = rng.uniform(0.08, 0.16)
+    return _bottle_solid(rng, radius, height, shoulder, neck_r, neck_len)
+
+
+def _bottle_solid(
+    rng: np.random.Generator, radius: float, height: float, shoulder: float, neck_r: float, neck_len: float, flatten: float = 1.0
+) -> Solid:
+    """A revolved bottle from drawn dimensions (its profile drawn here), squeezed to `flatten` of
+    its width across (a shampoo bottle's flat sides)."""
     z = np.linspace(0.0, height, 40)
     s = z / height
     body = radius * _profile_shape(rng, np.clip(s / shoulder, 0, 1))
@@ -239,6 +248,8 @@ def bottle(rng: np.random.Generator) -> Solid:
     r = _with_foot(rng, r, z, height)
     contour = np.vstack([[0.0, 0.0], np.column_stack([r, z]), [0.0, height]])
     solid = _revolve(contour)
+    if flatten != 1.0:
+        solid = solid.scale([1.0, flatten, 1.0])
     return Solid(
         solid,
         # 1.5 cm bands: the hull of a band bridges the profile's curve at the neck (a grasp's place)
@@ -250,6 +261,21 @@ def bottle(rng: np.random.Generator) -> Solid:
         },
         axes={"up": (np.zeros(3), np.array([0, 0, height]))},
     )
+
+
+def flat_bottle(rng: np.random.Generator) -> Solid:
+    """A shampoo-like bottle: wide, its sides flattened to 40-70 % of its width, a short neck or none."""
+    radius = rng.uniform(0.03, 0.05)
+    height = rng.uniform(0.14, 0.26)
+    shoulder = rng.uniform(0.7, 0.88)
+    neck_r = rng.uniform(0.01, 0.018)
+    return _bottle_solid(rng, radius, height, shoulder, neck_r, rng.uniform(0.02, 0.08), flatten=rng.uniform(0.4, 0.7))
+
+
+def neckless_bottle(rng: np.random.Generator) -> Solid:
+    """A jar or can: round, the top barely narrower than the body."""
+    radius = rng.uniform(0.025, 0.045)
+    return _bottle_solid(rng, radius, rng.uniform(0.08, 0.2), rng.uniform(0.8, 0.92), radius * rng.uniform(0.7, 0.95), 0.02)
 
 
 @dataclass(frozen=True)
@@ -375,32 +401,96 @@ def real_rack(rng: np.random.Generator) -> Solid:
 
 
 def container(rng: np.random.Generator) -> Solid:
+    """rndf's own containers: open-top boxes 13-22 cm wide, 6-12 cm tall."""
     width = rng.uniform(0.13, 0.22)
     depth = rng.uniform(0.12, 0.2)
     height = rng.uniform(0.06, 0.12)
     wall = rng.uniform(0.004, 0.008)
     corner = rng.uniform(0.0, 0.025)
-    outline = mf.CrossSection.square([width - 2 * corner, depth - 2 * corner], center=True)
-    if corner > 0.003:
-        outline = outline.offset(corner, mf.JoinType.Round, circular_segments=16)
+    return _box_solid(width, depth, height, wall, corner)
+
+
+def _box_solid(
+    width: float, depth: float, height: float, wall: float, corner: float, dividers: tuple[float, ...] = (), round_: bool = False
+) -> Solid:
+    """An open-top box (or, `round_`, a cylinder) with walls of `wall`, optionally cut into
+    compartments by walls across its width at the x positions `dividers`; its floor centre is the middle of the
+    widest compartment (the one a bottle goes into)."""
+    if round_:
+        outline = mf.CrossSection.circle(width / 2, SEGMENTS)
+    elif corner > 0.003:
+        outline = mf.CrossSection.square([width - 2 * corner, depth - 2 * corner], center=True).offset(
+            corner, mf.JoinType.Round, circular_segments=16
+        )
     else:
         outline = mf.CrossSection.square([width, depth], center=True)
     outer = mf.Manifold.extrude(outline, height)
     cavity = mf.Manifold.extrude(outline.offset(-wall, mf.JoinType.Round, circular_segments=16), height)
     solid = outer - cavity.translate([0, 0, wall])
+    floor_x = 0.0
+    cuts = np.sort(np.asarray(dividers, float))
+    if len(cuts):
+        solid = mf.Manifold.batch_boolean(
+            [solid, *(mf.Manifold.cube([wall, depth - wall, height * 0.8], center=True).translate([x, 0, height * 0.4]) for x in cuts)],
+            mf.OpType.Add,
+        )
+        edges = np.concatenate([[-width / 2 + wall], cuts, [width / 2 - wall]])
+        k = int(np.argmax(np.diff(edges)))
+        floor_x = 0.5 * (edges[k] + edges[k + 1])
     return Solid(
         solid,
         # a straight run of wall is convex in any wedge and its walls are upright, so one band of
-        # them (a round corner's inside is filled by up to 7 mm; a bottle stands in the middle)
-        convex_parts=_sectors(solid, wall, band=height),
+        # them (a round corner's inside is filled by up to 7 mm; a bottle stands in the middle);
+        # a divider is a piece of its own
+        convex_parts=_sectors(solid, wall, band=height)
+        if not dividers
+        else [
+            *_sectors(outer - cavity.translate([0, 0, wall]), wall, band=height),
+            *(mf.Manifold.cube([wall, depth - wall, height * 0.8], center=True).translate([x, 0, height * 0.4]) for x in cuts),
+        ],
         keypoints={
             "base_centre": np.zeros(3),
-            "floor_centre": np.array([0.0, 0.0, wall]),
+            "floor_centre": np.array([floor_x, 0.0, wall]),
             "rim_centre": np.array([0.0, 0.0, height]),
             "rim_point": np.array([width / 2, 0.0, height]),
         },
         axes={"up": (np.zeros(3), np.array([0, 0, height]))},
     )
+
+
+def pen_holder(rng: np.random.Generator) -> Solid:
+    """Tall and narrow, round or square: 7-10 cm across, 9-14 cm tall."""
+    width = rng.uniform(0.07, 0.1)
+    return _box_solid(
+        width, width * rng.uniform(0.9, 1.1), rng.uniform(0.09, 0.14), rng.uniform(0.003, 0.005), 0.01, round_=rng.random() < 0.5
+    )
+
+
+def tray(rng: np.random.Generator) -> Solid:
+    """Shallow and wide: 20-35 cm by 15-28 cm, 3-6 cm tall."""
+    return _box_solid(
+        rng.uniform(0.2, 0.35), rng.uniform(0.15, 0.28), rng.uniform(0.03, 0.06), rng.uniform(0.003, 0.006), rng.uniform(0.0, 0.03)
+    )
+
+
+def tote(rng: np.random.Generator) -> Solid:
+    """A storage tote or basket: 25-35 cm by 18-28 cm, 12-20 cm tall, round a third of the time."""
+    width = rng.uniform(0.25, 0.35)
+    return _box_solid(
+        width,
+        rng.uniform(0.18, 0.28),
+        rng.uniform(0.12, 0.2),
+        rng.uniform(0.004, 0.008),
+        rng.uniform(0.01, 0.04),
+        round_=rng.random() < 0.33,
+    )
+
+
+def compartment_box(rng: np.random.Generator) -> Solid:
+    """A box with 1-3 dividers across it (an organiser tray): 16-30 cm, 5-12 cm tall."""
+    width = rng.uniform(0.16, 0.3)
+    dividers = tuple(rng.uniform(-0.35, 0.35, int(rng.integers(1, 4))) * width)
+    return _box_solid(width, rng.uniform(0.12, 0.22), rng.uniform(0.05, 0.12), rng.uniform(0.003, 0.006), rng.uniform(0.0, 0.02), dividers)
 
 
 BUILDERS = {"mug": mug, "bowl": bowl, "bottle": bottle, "rack": rack, "container": container}
@@ -411,6 +501,8 @@ FAMILIES: dict[str, dict[str, Callable[[np.random.Generator], Solid]]] = {
         **{f"paper:{level}": functools.partial(paper_rack, ranges=ranges) for level, ranges in PAPER_RACKS.items()},
         "real": real_rack,
     },
+    "container": {"pen_holder": pen_holder, "tray": tray, "tote": tote, "compartments": compartment_box},
+    "bottle": {"flat": flat_bottle, "neckless": neckless_bottle},
 }
 
 
