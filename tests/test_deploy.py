@@ -143,3 +143,41 @@ def test_secure_variant_logs_every_process_in_with_its_own_user():
         password = (REPO / secure["secrets"][secret]["file"]).read_text().strip()
         assert password == credentials[user], f"{name}: its secret is not its password in credentials.txt"
         assert env["RNDF_ZENOH_PASSWORD_FILE"] == f"/run/secrets/{secret}"
+
+
+# modules whose declared distribution the environment cannot name: open3d's CPU build (the
+# full build may be what is installed here), pinocchio (installed through cmeel by `pin`)
+MODULE_DISTRIBUTIONS = {"open3d": {"open3d-cpu"}, "pinocchio": {"pin"}}
+
+
+@pytest.mark.parametrize("name", sorted(SERVICES))
+def test_every_library_a_service_imports_is_one_it_declares(name):
+    """An image installs exactly what the service's package declares (and the protocol's): a
+    library imported but declared only by another package (scipy, once, by the protocol) is
+    missing from the image and the service dies at start."""
+    import ast
+    import sys
+    from importlib.metadata import packages_distributions
+
+    dist_of = packages_distributions()
+    project = tomllib.loads((REPO / "services" / name / "pyproject.toml").read_text())["project"]
+    protocol = tomllib.loads((REPO / "protocol" / "pyproject.toml").read_text())["project"]
+    declared = {re.split(r"[<>=~ \[;]", d)[0].lower() for d in project["dependencies"] + protocol["dependencies"]}
+    missing = set()
+    for source in (REPO / "services" / name / f"rndf_{name}").rglob("*.py"):
+        for node in ast.walk(ast.parse(source.read_text())):
+            modules = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module]
+                if isinstance(node, ast.ImportFrom) and node.level == 0
+                else []
+            )
+            for module in modules:
+                top = module.split(".")[0]
+                if top in sys.stdlib_module_names or top.startswith("rndf_"):
+                    continue
+                dists = {d.lower() for d in dist_of.get(top, [top])} | MODULE_DISTRIBUTIONS.get(top, set())
+                if not dists & declared:
+                    missing.add(f"{top} ({source.name})")
+    assert not missing, f"services/{name} imports what its pyproject does not declare: {sorted(missing)}"
