@@ -29,8 +29,11 @@ from rndf_protocol.messages import transform_points
 # pegs as thick as the paper's (up to 12.5 mm radius, hardly longer than wide in a 3 cm ball; a
 # 15 mm peg near its tip reached 3.3-3.5 in 4.5-6 cm balls)
 PEG_SEARCH = ((0.03, 4.0), (0.022, 4.0), (0.016, 4.0), (0.045, 3.0), (0.06, 3.0))
-# peg surface points lie within its radius of its axis: the radius is measured from the points
-# (the median distance from the first fit's axis), the refit takes those within it and a margin
+# peg surface points lie within its radius of its axis: the refit takes the points within the
+# median distance from the first fit's axis and a margin; the radius reported is a low quantile
+# of the refitted points' distances (the post beside a peg's root lies farther out, and a
+# median of them had doubled some pegs)
+PEG_RADIUS_QUANTILE = 25
 PEG_REFIT_MARGIN_M = 0.003
 PEG_RADIUS_RANGE_M = (0.005, 0.03)  # a measured radius is kept within this (a few points, a blur)
 PEG_REFIT_HALF_LENGTH_M = 0.025  # along the axis, either side of where B is (more of a thick peg reaches the post)
@@ -68,17 +71,20 @@ def peg_line(A: np.ndarray, B_placed: np.ndarray) -> PegLine | None:
     else:
         return None
     radius = float(np.clip(np.median(_radial(local, middle, axis)), *PEG_RADIUS_RANGE_M))
+    fitted = local
     for _ in range(3):
         along = (A - middle) @ axis - (centre - middle) @ axis  # about where B is, not the ball's middle (the post's side)
         on_peg = A[(_radial(A, middle, axis) < radius + PEG_REFIT_MARGIN_M) & (np.abs(along) < PEG_REFIT_HALF_LENGTH_M)]
         if len(on_peg) < 8:
             break
+        fitted = on_peg
         middle, refit, _ = _main_axis(on_peg)
         axis = refit if refit @ axis >= 0 else -refit
     outward = centre - A.mean(0)
     outward[2] = 0.0
     axis = axis if axis @ outward >= 0 else -axis
-    return PegLine(middle + ((centre - middle) @ axis) * axis, axis, radius)
+    thickness = float(np.clip(np.percentile(_radial(fitted, middle, axis), PEG_RADIUS_QUANTILE), *PEG_RADIUS_RANGE_M))
+    return PegLine(middle + ((centre - middle) @ axis) * axis, axis, thickness)
 
 
 def _radial(points: np.ndarray, point: np.ndarray, axis: np.ndarray) -> np.ndarray:
@@ -273,6 +279,10 @@ SEAT_CLEAR_M = 0.004  # a squared B this far from all of A but the peg does not 
 SEAT_SLIDE_STEP_M = 0.005
 SEAT_SLIDE_M = 0.04  # the most a squared B is slid out along its peg to clear the rest of A
 SEAT_TIP_MARGIN_M = 0.012  # and its hole's centre stays this far inside the peg's tip
+# a hole is taken not to fit a peg only when the peg is thicker than the hole is wide by this
+# much: both are measured from partial clouds (in 100 rndf racks a margin of 0 refused 4 mugs
+# that hang)
+SEAT_FIT_MARGIN_M = 0.003
 
 
 class Seat(NamedTuple):
@@ -281,7 +291,7 @@ class Seat(NamedTuple):
     T_B: np.ndarray  # (4, 4) B's motion, its handle hole on the peg
     axis: np.ndarray  # (3,) the peg's axis, pointing away from A's middle
     clear: bool  # B's points stay SEAT_CLEAR_M from all of A but the peg
-    fits: bool  # the hole, as seen, is wider than the peg is thick
+    fits: bool  # the hole, as seen, is not narrower than the peg is thick (`SEAT_FIT_MARGIN_M`)
     peg_radius: float  # m, as measured
 
 
@@ -300,7 +310,7 @@ def squared_on_peg(T_B: np.ndarray, A: np.ndarray, B: np.ndarray, hole: Hole | N
     if peg is None:
         return None
     point, axis, radius = peg
-    fits = 2 * radius < hole.span
+    fits = 2 * radius < hole.span + SEAT_FIT_MARGIN_M
     normal = T_B[:3, :3] @ hole.axis
     normal = normal if normal @ axis >= 0 else -normal  # a hole goes through both ways
     turn_axis = np.cross(normal, axis)
