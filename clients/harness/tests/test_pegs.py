@@ -292,7 +292,7 @@ def test_a_hang_whose_hole_is_narrower_than_every_peg_is_infeasible_with_the_rea
 
     T_B, upright, _, _ = _tilted_hang()
     span = handle_hole(upright).span
-    thick = _rack(post_radius=0.025, peg_radius=min(0.028, span / 2 + 0.004))
+    thick = _rack(post_radius=0.025, peg_radius=min(0.028, span / 2 + 0.008))  # thicker by 16 mm
     with pytest.raises(Infeasible, match=r"no feasible placement: B's handle hole is at most \d+ mm across.* \d+ mm thick"):
         _solve_scripted_hang([T_B], upright, SolveConfig(solutions=1), rack=thick)
     assert _solve_scripted_hang([T_B], upright, SolveConfig(solutions=1)).scores["squared_on_peg"] == 1.0

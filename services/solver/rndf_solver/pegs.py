@@ -280,9 +280,9 @@ SEAT_SLIDE_STEP_M = 0.005
 SEAT_SLIDE_M = 0.04  # the most a squared B is slid out along its peg to clear the rest of A
 SEAT_TIP_MARGIN_M = 0.012  # and its hole's centre stays this far inside the peg's tip
 # a hole is taken not to fit a peg only when the peg is thicker than the hole is wide by this
-# much: both are measured from partial clouds (in 100 rndf racks a margin of 0 refused 4 mugs
-# that hang)
-SEAT_FIT_MARGIN_M = 0.003
+# much: both are measured from partial clouds, and on 100 of rndf's own racks (where every hole
+# fits) a margin of 0 refused 4 mugs that hang, 3 mm still 1 (a 14 mm hole seen on a 21 mm peg)
+SEAT_FIT_MARGIN_M = 0.008
 
 
 class Seat(NamedTuple):
