@@ -284,18 +284,19 @@ def test_a_mugs_handle_hole_span_is_what_a_peg_must_pass():
 
 
 def test_a_hang_whose_hole_is_narrower_than_every_peg_is_infeasible_with_the_reason():
-    """On a peg as thick as the mug's hole is wide, no hang can work: the solve says so, with
-    both sizes, instead of returning a pose that fails in physics; on the thin peg it seats."""
+    """A small mug (a 60 % copy: its hole about 14 mm across) on a peg as thick as the paper's
+    thickest (25 mm): no hang can work, and the solve says so with both sizes instead of
+    returning a pose that fails in physics; on a 10 mm peg the same mug seats."""
     from rndf_protocol import Infeasible
     from rndf_solver.pegs import handle_hole
     from rndf_solver.relational import SolveConfig
 
-    T_B, upright, _, _ = _tilted_hang()
-    span = handle_hole(upright).span
-    thick = _rack(post_radius=0.025, peg_radius=min(0.028, span / 2 + 0.008))  # thicker by 16 mm
+    T_B, upright, centre_up, _ = _tilted_hang()
+    small = centre_up + 0.6 * (upright - centre_up)  # scaled about the hole's centre: T_B still hangs it there
+    assert handle_hole(small).span < 0.016
     with pytest.raises(Infeasible, match=r"no feasible placement: B's handle hole is at most \d+ mm across.* \d+ mm thick"):
-        _solve_scripted_hang([T_B], upright, SolveConfig(solutions=1), rack=thick)
-    assert _solve_scripted_hang([T_B], upright, SolveConfig(solutions=1)).scores["squared_on_peg"] == 1.0
+        _solve_scripted_hang([T_B], small, SolveConfig(solutions=1), rack=_rack(post_radius=0.025, peg_radius=0.0125))
+    assert _solve_scripted_hang([T_B], small, SolveConfig(solutions=1)).scores["squared_on_peg"] == 1.0
 
 
 def _cup() -> np.ndarray:
