@@ -284,7 +284,8 @@ def solve(
         # that seat at all: by energy alone, 6 in 100 upright racks' best was 22-62 mm off every
         # peg where one within 2 % of its energy seated (docs/DESIGN.md "Solver")
         seats = [squared_on_peg(T, clouds["A"], clouds["B"], hole) for T in candidates]
-        seated = [s for s in seats if s is not None]
+        # a line within 30 deg of vertical is more likely a post than a peg a mug hangs on
+        seated = [s for s in seats if s is not None and abs(s.axis[2]) < np.cos(np.radians(30.0))]
         if seated and not any(s.fits for s in seated):
             thinnest = min(2 * s.peg_radius for s in seated)
             raise Infeasible(
