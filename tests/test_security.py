@@ -67,7 +67,9 @@ def test_solver_serves_and_publishes_clients_ask_and_listen(router):
         sub = client.declare_subscriber(keys.PLACE_POSE, lambda s: got.append(decode(s.payload.to_bytes(), PlacePose)))
         time.sleep(0.5)
         assert call(client, keys.health("solver"), HealthRequest(), HealthReply, timeout=5).service == "solver"
-        solver.put(keys.PLACE_POSE, encode(PlacePose("t", Pose(np.eye(4)), "world", "r1", 0.0, "v", "m")))
+        # through a declared publisher, as the solver service publishes: it sends only to the
+        # subscribers it has heard of, so the router must tell it of them
+        solver.declare_publisher(keys.PLACE_POSE).put(encode(PlacePose("t", Pose(np.eye(4)), "world", "r1", 0.0, "v", "m")))
         deadline = time.monotonic() + 5
         while not got and time.monotonic() < deadline:
             time.sleep(0.05)
