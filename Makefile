@@ -38,7 +38,7 @@ tasks: setup
 	$(VENV)/bin/rndf teach --demos services/solver/rndf_solver/demos/bowl_on_mug --upright-role A --out services/solver/rndf_solver/tasks
 
 # docker compose for real on this machine: engine, a Debian base image, every image, up, checks
-# from the host, down (about 15-25 minutes on a first run; docs/DEPLOY.md)
+# from the host, down (about 22 minutes on a first run, 3.5 with the images built; docs/DEPLOY.md)
 compose-check: setup
 	$(VENV)/bin/rndf compose-check --save docs/results/compose.json
 	$(VENV)/bin/rndf compose-check --secure --save docs/results/compose_secure.json
