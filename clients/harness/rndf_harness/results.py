@@ -131,6 +131,14 @@ def object_set(objects: str) -> str:
     return " ".join(families) if families else "real objects"
 
 
+def _miss(reason: str) -> str:
+    """A trial's reason as a kind of miss: the judge's failed checks, or the solve's error code
+    (its message names the objects' sizes, different every time)."""
+    if reason.startswith("solve failed:"):
+        return "solve " + reason.removeprefix("solve failed:").strip().split(":")[0]
+    return reason
+
+
 def generalisation_table(results_dir: Path) -> str:
     """Per task and object set, the full solver's success upright and arbitrary, and its misses by
     reason: how far it carries beyond the objects its models were trained on."""
@@ -147,7 +155,7 @@ def generalisation_table(results_dir: Path) -> str:
         counted = misses.setdefault(row, {})
         for reason, count in f.get("reasons", {}).items():
             if reason != "ok":
-                key = f"{f['setting']} {reason[:80]}"
+                key = f"{f['setting']} {_miss(reason)}"
                 counted[key] = counted.get(key, 0) + count
     if not any(objects != "in-family" for _, objects in cells):
         return ""
