@@ -183,7 +183,6 @@ class Compose:
 
 
 def check(secure: bool = False, solves: int = 10) -> dict:
-    from rndf_protocol import RndfError
 
     summary: dict = {"secure": secure}
     command = _step(summary, "engine", engine)
@@ -220,7 +219,7 @@ def check(secure: bool = False, solves: int = 10) -> dict:
                 try:
                     with _client(ENDPOINT, secure, user=None) as client:
                         client.solve("bowl_on_mug", clouds, timeout=10)
-                except (RndfError, Exception) as exc:  # zenoh refuses the session, or nothing answers it
+                except Exception as exc:  # zenoh refuses the session (an RndfError), or nothing answers it
                     summary["anonymous_client"] = f"refused: {type(exc).__name__}"
                     return
                 raise CheckFailed("a client without credentials was served")
