@@ -125,10 +125,16 @@ def success_cells(results_dir: Path) -> dict[tuple[str, str], dict[str, dict]]:
 def object_set(objects: str) -> str:
     """A record's `objects` as a column name: "in-family", a procedural family's set (e.g.
     "rack=paper:hard"), or "real objects" for meshes from folders."""
+    from rndf_sim.objects import CATEGORIES, families
+
     if objects == "procedural":
         return "in-family"
-    families = [item for item in objects.split() if "=" in item and "/" not in item.split("=", 1)[1]]
-    return " ".join(families) if families else "real objects"
+    named = [
+        item
+        for item in objects.split()
+        if item.partition("=")[0] in CATEGORIES and item.partition("=")[2] in families(item.partition("=")[0])
+    ]
+    return " ".join(named) if named else "real objects"
 
 
 def _miss(reason: str) -> str:

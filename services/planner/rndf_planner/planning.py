@@ -239,11 +239,6 @@ def plan_path(
     return [_q(path.getState(k)) for k in range(path.getStateCount())]
 
 
-# the timed spline keeps within this of the straight segments between its knots (at their middles)
-SPLINE_TOLERANCE_RAD = 0.003
-KNOT_STEPS_RAD = (0.1, 0.05, 0.025, 0.0125)
-
-
 def time_path(robot: Panda, waypoints: list[np.ndarray], speed: float = 0.5, dt: float = 1 / 60) -> tuple[np.ndarray, np.ndarray]:
     """Time-optimal timing under scaled velocity and acceleration limits -> (times, positions)."""
     qs = np.asarray(waypoints)
@@ -251,19 +246,14 @@ def time_path(robot: Panda, waypoints: list[np.ndarray], speed: float = 0.5, dt:
     qs = qs[keep]  # a spline needs strictly increasing knots: drop repeated configurations
     if len(qs) == 1:
         return np.array([0.0]), qs[:1]
-    # a knot per small joint step keeps the spline close to the collision-checked segments; where
-    # it still bows away from them between knots (it cut a corner of a wall by 1.7 cm), finer knots
-    for knot_step in KNOT_STEPS_RAD:
-        dense = [qs[0]]
-        for a, b in itertools.pairwise(qs):
-            n = max(1, int(np.ceil(np.abs(b - a).max() / knot_step)))
-            dense += [a + (b - a) * s for s in np.linspace(0, 1, n + 1)[1:]]
-        dense = np.asarray(dense)
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
-        path = ta.SplineInterpolator(s / s[-1], dense)
-        between = (s[1:] + s[:-1]) / (2 * s[-1])
-        if np.abs(path(between) - (dense[1:] + dense[:-1]) / 2).max() <= SPLINE_TOLERANCE_RAD:
-            break
+    # a knot per small joint step keeps the spline close to the collision-checked segments
+    dense = [qs[0]]
+    for a, b in itertools.pairwise(qs):
+        n = max(1, int(np.ceil(np.abs(b - a).max() / 0.1)))
+        dense += [a + (b - a) * s for s in np.linspace(0, 1, n + 1)[1:]]
+    dense = np.asarray(dense)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
+    path = ta.SplineInterpolator(s / s[-1], dense)
     vlim = np.column_stack([-robot.velocity_limit, robot.velocity_limit]) * speed
     alim = np.column_stack([-ACCELERATION_LIMIT, ACCELERATION_LIMIT]) * speed
     algo = ta_algo.TOPPRA(

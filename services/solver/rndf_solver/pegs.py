@@ -61,8 +61,8 @@ def peg_line(A: np.ndarray, B_placed: np.ndarray) -> PegLine | None:
     if gap[nearest[0]] > 0.03:
         return None
     centre = A[nearest].mean(0)
-    for radius, elongated in PEG_SEARCH:
-        local = A[np.linalg.norm(A - centre, axis=1) < radius]
+    for ball, elongated in PEG_SEARCH:
+        local = A[np.linalg.norm(A - centre, axis=1) < ball]
         if len(local) < 8:
             return None
         middle, axis, elongation = _main_axis(local)
@@ -283,6 +283,9 @@ SEAT_TIP_MARGIN_M = 0.012  # and its hole's centre stays this far inside the peg
 # much: both are measured from partial clouds, and on 100 of rndf's own racks (where every hole
 # fits) a margin of 0 refused 4 mugs that hang, 3 mm still 1 (a 14 mm hole seen on a 21 mm peg)
 SEAT_FIT_MARGIN_M = 0.008
+# a line this near vertical is more likely a rack's post than a peg a mug hangs on: no seat on
+# it counts towards the verdict that no hang fits
+SEAT_POST_TILT_DEG = 30.0
 
 
 class Seat(NamedTuple):

@@ -45,7 +45,7 @@ from rndf_protocol.messages import (
     transform_points,
 )
 from rndf_solver.backend import DescriptorBackend
-from rndf_solver.pegs import handle_hole, squared_on_peg
+from rndf_solver.pegs import SEAT_POST_TILT_DEG, handle_hole, squared_on_peg
 from rndf_solver.taskfile import CompiledTask
 
 _STAGES = ThreadPoolExecutor(4, thread_name_prefix="stage-B")  # stage B beside stage A
@@ -284,8 +284,7 @@ def solve(
         # that seat at all: by energy alone, 6 in 100 upright racks' best was 22-62 mm off every
         # peg where one within 2 % of its energy seated (docs/DESIGN.md "Solver")
         seats = [squared_on_peg(T, clouds["A"], clouds["B"], hole) for T in candidates]
-        # a line within 30 deg of vertical is more likely a post than a peg a mug hangs on
-        seated = [s for s in seats if s is not None and abs(s.axis[2]) < np.cos(np.radians(30.0))]
+        seated = [s for s in seats if s is not None and abs(s.axis[2]) < np.cos(np.radians(SEAT_POST_TILT_DEG))]
         if seated and not any(s.fits for s in seated):
             thinnest = min(2 * s.peg_radius for s in seated)
             raise Infeasible(
