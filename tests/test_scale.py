@@ -1,5 +1,6 @@
 """Scale-out: two descriptor replicas both do the work of one caller's requests (Zenoh alone
-hands every query for a shared key to the same replica; the Balancer spreads them)."""
+hands every query for a shared key to the same replica; the Balancer spreads them), and one
+solve's calls stay on one replica, where the clouds it localised are held."""
 
 from __future__ import annotations
 
@@ -11,8 +12,9 @@ from conftest import free_port
 
 from rndf_client.launcher import Launcher
 from rndf_protocol.demos import load_demos
-from rndf_protocol.messages import DescriptorsReply, DescriptorsRequest
+from rndf_protocol.messages import DescriptorsReply, DescriptorsRequest, EnergyTerm, LocalizeRequest, RefineRequest
 from rndf_protocol.transport import Balancer, SessionConfig, live_services, open_session
+from rndf_solver.backend import ZenohDescriptor
 
 DEMOS = Path(__file__).resolve().parents[1] / "services" / "solver" / "rndf_solver" / "demos" / "bowl_on_mug"
 
@@ -42,6 +44,19 @@ def test_two_descriptor_replicas_share_the_load(tmp_path):
         assert all(r.descriptors.shape == (20000, 640) for r in replies)
         work = [_cpu_s(p) - b for p, b in zip(pids, before, strict=True)]
         assert min(work) > 0.25 * sum(work), f"one replica did nearly all the work: {work}"
+        # a pinned backend's refinement finds the clouds its localisations left on its replica
+        # (round-robin alone sends every other call to the replica that never saw them)
+        descriptor = ZenohDescriptor(session, timeout=120)
+        for _ in range(2):
+            one = descriptor.pinned()
+            found = [
+                one.localize(LocalizeRequest(c, cloud, queries[:64], np.zeros((64, 640)), starts=2))
+                for c, cloud in (("mug", demo.cloud_A), ("bowl", demo.cloud_B))
+            ]
+            none = np.zeros((0, 3))
+            term = EnergyTerm("mug", none, cloud_id=found[0].cloud_id)
+            refined = one.refine(RefineRequest("bowl", none, demo.T_B.matrix[None], [term], 1.0, steps=2, cloud_id=found[1].cloud_id))
+            assert refined.poses.shape == (1, 4, 4)
         session.close()
     finally:
         launcher.stop()

@@ -154,6 +154,7 @@ class LocalizeReply:
     losses: np.ndarray = field(metadata=array(None))
     model_version: str = ""
     timings: dict[str, float] = field(default_factory=dict)
+    cloud_id: str = ""  # the searched cloud, held by this replica: a RefineRequest or EnergyTerm to it may name it ("": not held)
 
 
 @dataclass
@@ -192,23 +193,26 @@ class EnergyTerm:
     EnergyTrainReply), or, with no parameters, only the collision term against this A."""
 
     category: str
-    points: np.ndarray = field(metadata=array(None, 3))
+    points: np.ndarray = field(metadata=array(None, 3))  # A's cloud; (0, 3) with a cloud_id
     parameters: np.ndarray | None = field(default=None, metadata=array(None))
     hidden: int = 0
     weight: float = 1.0
+    cloud_id: str = ""  # a LocalizeReply's, instead of the points; NOT_FOUND when the replica no longer holds it
 
 
 @dataclass
 class RefineRequest:
     """Refine candidate poses of B (start -> final, 4x4) by descent on the summed energy of the
-    terms plus `collision_weight` x the depth of B's points inside each A."""
+    terms plus `collision_weight` x the depth of B's points inside each A. A cloud this replica
+    localised on may be named by its `cloud_id` (points (0, 3)), so that a solve sends each cloud once."""
 
     category: str  # B's
-    points: np.ndarray = field(metadata=array(None, 3))  # B's cloud in its start pose
+    points: np.ndarray = field(metadata=array(None, 3))  # B's cloud in its start pose; (0, 3) with a cloud_id
     poses: np.ndarray = field(default_factory=lambda: np.eye(4)[None], metadata=array(None, 4, 4))
     terms: list[EnergyTerm] = field(default_factory=list)
     collision_weight: float = 0.0
     steps: int = 0  # 0: the service's default
+    cloud_id: str = ""  # a LocalizeReply's, instead of the points; NOT_FOUND when the replica no longer holds it
 
 
 @dataclass

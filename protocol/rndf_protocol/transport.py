@@ -199,7 +199,8 @@ class Balancer:
         self._next = 0
         self._lock = threading.Lock()
 
-    def _pick(self) -> str | None:
+    def pick(self) -> str | None:
+        """The next live replica's instance name (None: none is known; the shared key serves)."""
         with self._lock:
             if time.monotonic() - self._at > self.refresh_s:
                 self._instances = [i for s, i in live_services(self.session, timeout=0.5) if s == self.service]
@@ -209,8 +210,9 @@ class Balancer:
             self._next = (self._next + 1) % len(self._instances)
             return self._instances[self._next]
 
-    def call(self, verb: str, request: Any, reply_type: type[R], timeout: float = 10.0) -> R:
-        instance = self._pick()
+    def call(self, verb: str, request: Any, reply_type: type[R], timeout: float = 10.0, instance: str | None = None) -> R:
+        """`instance`: to that replica (one that holds what the request refers to), else the next."""
+        instance = instance or self.pick()
         if instance is not None:
             try:
                 return call(self.session, keys.instance_verb(self.service, instance, verb), request, reply_type, timeout)

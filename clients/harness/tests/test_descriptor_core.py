@@ -249,7 +249,7 @@ def test_worker_processes_answer_as_the_request_thread_does_and_survive_a_killed
         found = workers.localize(search)
         np.testing.assert_array_equal(found.poses, in_thread[0].poses)
         np.testing.assert_array_equal(found.losses, in_thread[0].losses)
-        assert len(workers._latents) == 1, "the searched latent is kept for the refinement"
+        assert len(workers._held) == 1, "the searched latent is kept for the refinement"
         refined = workers.refine(refine)
         np.testing.assert_array_equal(refined.poses, in_thread[1].poses)
         np.testing.assert_array_equal(refined.order, in_thread[1].order)

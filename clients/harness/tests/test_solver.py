@@ -320,3 +320,46 @@ def test_stage_B_runs_once_in_the_task_frame_and_serves_every_frame():
     for F, T in zip(frames, refined["poses"], strict=True):
         np.testing.assert_allclose(T, F @ np.linalg.inv(Q), atol=1e-12)
     np.testing.assert_allclose(reply.T_B.matrix, frames[0] @ np.linalg.inv(Q), atol=1e-12)
+
+
+def _held_clouds_backend(holds: bool):
+    """Localisations that name their clouds; a refinement that serves named clouds only if the
+    descriptor `holds` them (NotFound otherwise, as an evicted or restarted one answers)."""
+    from rndf_protocol.messages import LocalizeReply, RefineReply
+
+    class HeldClouds:
+        def __init__(self) -> None:
+            self.refines = []
+
+        def localize(self, req):
+            return LocalizeReply(np.eye(4)[None], np.array([1.0]), "v", cloud_id=f"id-{req.category}")
+
+        def refine(self, req):
+            self.refines.append(req)
+            if req.cloud_id and not holds:
+                raise NotFound("points: cloud id-bottle is not held by this descriptor")
+            return RefineReply(req.poses, np.array([-1.0]), "v", {}, np.arange(1))
+
+    return HeldClouds()
+
+
+@pytest.mark.parametrize("holds", [True, False])
+def test_a_solve_sends_each_cloud_once_and_again_only_to_a_descriptor_that_lost_it(holds):
+    from rndf_solver.relational import SolveConfig, solve
+    from rndf_solver.taskfile import CompiledTask
+
+    X = np.zeros((8, 3))
+    task = CompiledTask("t", {"A": "container", "B": "bottle"}, X, X, np.zeros((8, 4)), np.zeros((8, 4)), "v", energy=np.ones(3))
+    clouds = {"A": np.ones((50, 3)), "B": np.full((50, 3), 2.0)}
+    backend = _held_clouds_backend(holds)
+    reply = solve(task, clouds, backend, SolveConfig(refine_candidates=1, frame_hypotheses=1))
+    first = backend.refines[0]
+    assert (first.cloud_id, first.terms[0].cloud_id) == ("id-bottle", "id-container")
+    assert first.points.shape == first.terms[0].points.shape == (0, 3)
+    if holds:
+        assert len(backend.refines) == 1
+    else:  # sent once more, whole
+        assert len(backend.refines) == 2 and not backend.refines[1].cloud_id
+        np.testing.assert_array_equal(backend.refines[1].points, clouds["B"])
+        np.testing.assert_array_equal(backend.refines[1].terms[0].points, clouds["A"])
+    assert reply.scores["energy"] == -1.0

@@ -25,7 +25,7 @@ from rndf_descriptor.localize import LocalizeConfig, localize
 from rndf_descriptor.model import NDF, Latent
 from rndf_descriptor.processes import WorkerPool
 from rndf_descriptor.weights import load_category_models
-from rndf_protocol.errors import InvalidArgument, Unavailable
+from rndf_protocol.errors import InvalidArgument, NotFound, Unavailable
 from rndf_protocol.messages import (
     DescriptorsReply,
     DescriptorsRequest,
@@ -41,9 +41,19 @@ from rndf_protocol.messages import (
     transform_points,
 )
 
-# latents kept by cloud content: a solve sends A and B in several calls (stage A, stage B,
-# refinement), and preparing and encoding a cloud is about a fifth of a stage each time
-LATENT_CACHE = 16
+# clouds held, validated and encoded, by content: a solve localises A and B and then refines
+# on both, naming them by the `cloud_id` its localisations returned (each cloud crosses the wire
+# once); preparing and encoding a cloud is about a fifth of a stage
+HELD_CLOUDS = 16
+
+
+@dataclass(frozen=True)
+class _Held:
+    """A cloud this process validated and encoded."""
+
+    points: np.ndarray  # (N, 3), as received
+    latent: Latent
+    fit_points: torch.Tensor  # (M, 3): where its latent hypotheses were scored; empty with one
 
 
 def resolve_device(name: str) -> torch.device:
@@ -98,8 +108,8 @@ class DescriptorCore:
         # (the service's `threads`), that is the second core's share
         self._halves = ThreadPoolExecutor(2, thread_name_prefix="refine")
         self.min_points = min_points
-        self._latents: OrderedDict[tuple, tuple[Latent, torch.Tensor]] = OrderedDict()  # with the fit points
-        self._latents_lock = threading.Lock()
+        self._held: OrderedDict[tuple[str, str], _Held] = OrderedDict()  # by (model version, cloud_id)
+        self._held_lock = threading.Lock()
         self.models: dict[str, tuple[NDF, str]] = load_category_models(weights, self.device)
         # searches and refinement parts in worker processes (`processes` module: the GIL), each
         # computing on as many torch threads as this process does
@@ -122,6 +132,10 @@ class DescriptorCore:
         if self._workers is not None:
             self._workers.close()
         self._halves.shutdown(wait=False)
+
+    def pinned(self) -> DescriptorCore:
+        """In-process there is one descriptor: the solver's backend interface, satisfied."""
+        return self
 
     @property
     def categories(self) -> list[str]:
@@ -149,48 +163,55 @@ class DescriptorCore:
         return points
 
     def prepare(self, points: np.ndarray, model: NDF) -> tuple[torch.Tensor, torch.Tensor]:
-        """Validate one cloud and density-normalise it as `model` was trained -> its latent
-        hypotheses (K, P, 3) and the points that score them (M, 3), on the device."""
-        hypotheses, fit_points = cloud_hypotheses(self.check(points), model.input_points, self.latent_hypotheses)
+        """A validated cloud density-normalised as `model` was trained -> its latent hypotheses
+        (K, P, 3) and the points that score them (M, 3), on the device."""
+        hypotheses, fit_points = cloud_hypotheses(points, model.input_points, self.latent_hypotheses)
         return torch.from_numpy(hypotheses).to(self.device), torch.from_numpy(fit_points).to(self.device)
 
+    def _entry(self, category: str, points: np.ndarray, cloud_id: str = "", name: str = "points") -> tuple[np.ndarray, tuple[str, str]]:
+        """A cloud as a request brings it -> the cloud, validated here once, and its key: sent as
+        points, or named by the `cloud_id` a localisation on this replica returned."""
+        _, version = self.model(category)
+        if cloud_id and len(points) == 0:
+            with self._held_lock:
+                held = self._held.get((version, cloud_id))
+            if held is None:
+                raise NotFound(f"{name}: cloud {cloud_id} is not held by this descriptor (evicted, or another replica's): send its points")
+            return held.points, (version, cloud_id)
+        points = np.ascontiguousarray(self.check(points, name))
+        return points, (version, hashlib.blake2b(points.tobytes(), digest_size=16).hexdigest())
+
     def _encoded(
-        self, category: str, points: np.ndarray, queries: np.ndarray | None
+        self, category: str, points: np.ndarray, key: tuple[str, str], queries: np.ndarray | None
     ) -> tuple[NDF, Latent, torch.Tensor, torch.Tensor | None, str]:
-        """-> model, latent, the cloud's FIT_POINTS density-normalised points (empty with one
-        hypothesis), descriptors at `queries`, version; a cloud encoded recently is looked up."""
+        """A cloud through `_entry` -> model, latent, the cloud's density-normalised fit points
+        (empty with one hypothesis), descriptors at `queries`, version; a held cloud is not encoded again."""
         model, version = self.model(category)
-        key = self._key(version, points)
         q = None if queries is None else torch.as_tensor(np.asarray(queries, np.float32), device=self.device)[None]
-        with self._latents_lock:
-            kept = self._latents.get(key)
-            if kept is not None:
-                self._latents.move_to_end(key)
-        if kept is not None:
-            latent, fit_points = kept
-            if q is None:
-                return model, latent, fit_points, None, version
-            with torch.no_grad():
-                return model, latent, fit_points, model.descriptors(latent, q), version
-        hypotheses, fit_points = self.prepare(points, model)
-        latent, desc = self.batcher.submit(model, hypotheses, fit_points, q)
-        self._keep(key, latent, fit_points)
-        return model, latent, fit_points, desc, version
+        with self._held_lock:
+            held = self._held.get(key)
+            if held is not None:
+                self._held.move_to_end(key)
+        if held is None:
+            hypotheses, fit_points = self.prepare(points, model)
+            latent, desc = self.batcher.submit(model, hypotheses, fit_points, q)
+            self._keep(key, _Held(points, latent, fit_points))
+            return model, latent, fit_points, desc, version
+        if q is None:
+            return model, held.latent, held.fit_points, None, version
+        with torch.no_grad():
+            return model, held.latent, held.fit_points, model.descriptors(held.latent, q), version
 
-    def _key(self, version: str, points: np.ndarray) -> tuple:
-        points = np.ascontiguousarray(self.check(points))
-        return (version, points.shape, points.dtype.str, hashlib.blake2b(points.tobytes(), digest_size=16).digest())
-
-    def _keep(self, key: tuple, latent: Latent, fit_points: torch.Tensor) -> None:
-        with self._latents_lock:
-            self._latents[key] = (latent, fit_points)
-            while len(self._latents) > LATENT_CACHE:
-                self._latents.popitem(last=False)
+    def _keep(self, key: tuple[str, str], held: _Held) -> None:
+        with self._held_lock:
+            self._held[key] = held
+            while len(self._held) > HELD_CLOUDS:
+                self._held.popitem(last=False)
 
     def latent(self, category: str, points: np.ndarray, queries: np.ndarray | None = None) -> tuple[NDF, Latent, torch.Tensor | None, str]:
         """Encode (and describe `queries`), batched with concurrent callers; a cloud encoded
         recently is not encoded again."""
-        model, latent, _, desc, version = self._encoded(category, points, queries)
+        model, latent, _, desc, version = self._encoded(category, *self._entry(category, points), queries)
         return model, latent, desc, version
 
     def encode(self, req: EncodeRequest) -> EncodeReply:
@@ -203,9 +224,9 @@ class DescriptorCore:
         _, _, desc, version = self.latent(req.category, req.points, req.queries)
         return DescriptorsReply(desc[0].cpu().numpy(), version)
 
-    def _checked_search(self, req: LocalizeRequest) -> tuple[NDF, str]:
-        model, version = self.model(req.category)
-        self.check(req.points)
+    def _search_entry(self, req: LocalizeRequest) -> tuple[np.ndarray, tuple[str, str]]:
+        """A search request validated -> its cloud and the cloud's key (`_entry`)."""
+        model, _ = self.model(req.category)
         if len(req.query_points) == 0:
             raise InvalidArgument("query_points: at least one query point is needed")
         if len(req.query_points) != len(req.target_descriptors):
@@ -216,31 +237,33 @@ class DescriptorCore:
             )
         if req.starts < 0:
             raise InvalidArgument(f"starts: must be >= 0, got {req.starts}")
-        return model, version
+        return self._entry(req.category, req.points)
 
-    def search(self, req: LocalizeRequest) -> tuple[LocalizeReply, Latent, torch.Tensor]:
-        """`localize` in this thread -> the reply, and the latent and fit points searched on."""
-        self._checked_search(req)
-        model, latent, fit_points, _, version = self._encoded(req.category, req.points, None)
+    def search(self, req: LocalizeRequest, key: tuple[str, str] | None = None) -> tuple[LocalizeReply, Latent, torch.Tensor]:
+        """`localize` in this thread -> the reply, and the latent and fit points searched on;
+        `key`: the request was validated already (by the process that passed it here)."""
+        points, key = (np.asarray(req.points), key) if key is not None else self._search_entry(req)
+        model, latent, fit_points, _, version = self._encoded(req.category, points, key, None)
         cfg = replace(self.search_cfg, seed=req.seed, **({"screen_starts": req.starts} if req.starts else {}))
         result = localize(
             model,
             latent,
-            np.asarray(req.points),
+            points,
             np.asarray(req.query_points, np.float64),
             np.asarray(req.target_descriptors),
             cfg,
             req.reference.matrix if req.reference else None,
         )
-        return LocalizeReply(result.poses, result.losses, version, {**result.timings, "steps": float(result.steps_run)}), latent, fit_points
+        timings = {**result.timings, "steps": float(result.steps_run)}
+        return LocalizeReply(result.poses, result.losses, version, timings, key[1]), latent, fit_points
 
     def localize(self, req: LocalizeRequest) -> LocalizeReply:
         if self._workers is None:
             return self.search(req)[0]
-        _, version = self._checked_search(req)
-        reply, z, centre, fit_points = self._workers.search(req)
-        # kept, so that the refinement that follows finds the latent
-        self._keep(self._key(version, req.points), self._latent_of((z, centre)), torch.from_numpy(fit_points).to(self.device))
+        points, key = self._search_entry(req)
+        reply, z, centre, fit_points = self._workers.search(req, key)
+        # held here, so that the refinement that follows names it instead of sending it again
+        self._keep(key, _Held(points, self._latent_of((z, centre)), torch.from_numpy(fit_points).to(self.device)))
         return reply
 
     def _latent_of(self, arrays: tuple[np.ndarray, np.ndarray]) -> Latent:
@@ -269,11 +292,14 @@ class DescriptorCore:
             raise InvalidArgument("poses: at least one candidate pose is needed")
         if req.steps < 0 or req.collision_weight < 0:
             raise InvalidArgument("steps and collision_weight: must be >= 0")
-        points_B = self.check(req.points)
-        _, latent_B, fit_B, _, version_B = self._encoded(req.category, points_B, None)
+        points_B, key_B = self._entry(req.category, req.points, req.cloud_id)
+        _, latent_B, fit_B, _, version_B = self._encoded(req.category, points_B, key_B, None)
         terms, versions = [], []
         for i, term in enumerate(req.terms):
-            model_A, latent, _, version_A = self.latent(term.category, self.check(term.points, f"terms[{i}].points"))
+            name = f"terms[{i}].points"
+            model_A, latent, _, _, version_A = self._encoded(
+                term.category, *self._entry(term.category, term.points, term.cloud_id, name), None
+            )
             energy = None
             if term.parameters is not None and len(term.parameters):
                 try:

@@ -63,8 +63,8 @@ def _warm_up() -> None:
     _core.search(LocalizeRequest(category, cloud, queries, target))
 
 
-def _search(req: LocalizeRequest) -> tuple[LocalizeReply, np.ndarray, np.ndarray, np.ndarray]:
-    reply, latent, fit_points = _core.search(req)
+def _search(req: LocalizeRequest, key: tuple[str, str]) -> tuple[LocalizeReply, np.ndarray, np.ndarray, np.ndarray]:
+    reply, latent, fit_points = _core.search(req, key)  # validated by the service before it was passed on
     return reply, latent.z.cpu().numpy(), latent.centre.cpu().numpy(), fit_points.cpu().numpy()
 
 
@@ -117,9 +117,10 @@ class WorkerPool:
                     self._renew()
             raise Unavailable("a descriptor worker process died (killed or out of memory); the workers were restarted: retry") from None
 
-    def search(self, req: LocalizeRequest) -> tuple[LocalizeReply, np.ndarray, np.ndarray, np.ndarray]:
-        """-> the reply, and the latent (z, centre) and fit points the worker searched on."""
-        return self._result(self._submit(_search, req))
+    def search(self, req: LocalizeRequest, key: tuple[str, str]) -> tuple[LocalizeReply, np.ndarray, np.ndarray, np.ndarray]:
+        """A validated request and its cloud's key -> the reply, and the latent (z, centre) and
+        fit points the worker searched on."""
+        return self._result(self._submit(_search, req, key))
 
     def refine_parts(self, parts: list[RefinePart]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         jobs = [self._submit(_refine_part, part) for part in parts]

@@ -85,7 +85,7 @@ def test_refining_in_parts_at_once_gives_what_one_batch_gives(core, fitted, bowl
     poses = np.stack([demo.T_B.matrix] * 5)
     poses[:, :3, 3] += rng.normal(0, 0.02, (5, 3))
     model_A, latent_A, _, _ = core.latent(cats["A"], demo.cloud_A)
-    model_B, latent_B, fit_B, _, _ = core._encoded(cats["B"], demo.cloud_B, None)
+    model_B, latent_B, fit_B, _, _ = core._encoded(cats["B"], *core._entry(cats["B"], demo.cloud_B), None)
     energy = PairEnergy.from_flat(model_A.cfg.descriptor_dim, fitted.hidden, fitted.parameters)
     one_poses, one_energies, one_through = refine(
         [Term(model_A, latent_A, energy, None)], model_B, latent_B, demo.cloud_B, poses, 0.0, 30, penetration_points=fit_B

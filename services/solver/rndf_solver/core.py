@@ -51,7 +51,7 @@ class SolverCore:
         if req.solutions < 1:
             raise InvalidArgument(f"solutions: must be at least 1, got {req.solutions}")
         frame = req.place_frame.matrix if req.place_frame is not None else None
-        reply = solve(task, req.clouds, self.backend, replace(self.solve_cfg, solutions=req.solutions), frame)
+        reply = solve(task, req.clouds, self.backend.pinned(), replace(self.solve_cfg, solutions=req.solutions), frame)
         if reply.model_version != task.model_version:
             raise InvalidArgument(
                 f"task {req.task!r} was taught with {task.model_version}, the descriptor service runs {reply.model_version}: re-teach it"

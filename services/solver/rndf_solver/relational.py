@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rndf_protocol.errors import Infeasible, InvalidArgument
+from rndf_protocol.errors import Infeasible, InvalidArgument, NotFound
 from rndf_protocol.messages import (
     Demo,
     DescriptorsRequest,
@@ -38,6 +38,7 @@ from rndf_protocol.messages import (
     LocalizeReply,
     LocalizeRequest,
     Pose,
+    RefineReply,
     RefineRequest,
     Solution,
     SolveReply,
@@ -119,6 +120,35 @@ def _distinct(poses: np.ndarray, n: int, min_angle_deg: float = 30.0, min_shift_
         if far:
             kept.append(T)
     return kept
+
+
+def _refine(
+    backend: DescriptorBackend,
+    task: CompiledTask,
+    clouds: dict[str, np.ndarray],
+    candidates: np.ndarray,
+    energy: np.ndarray | None,
+    collision_weight: float,
+    id_A: str,
+    id_B: str,
+) -> RefineReply:
+    """Stage B's candidates refined on the energy against A, naming both clouds by the ids their
+    localisations returned (held by that descriptor: neither crosses the wire again); where the
+    descriptor no longer holds one (evicted, restarted), the clouds are sent."""
+
+    def request(by_id: bool) -> RefineRequest:
+        none = np.zeros((0, 3), np.float32)
+        term = EnergyTerm(task.categories["A"], none if by_id else clouds["A"], energy, task.energy_hidden, cloud_id=id_A if by_id else "")
+        return RefineRequest(
+            task.categories["B"], none if by_id else clouds["B"], candidates, [term], collision_weight, cloud_id=id_B if by_id else ""
+        )
+
+    if id_A and id_B:
+        try:
+            return backend.refine(request(by_id=True))
+        except NotFound:
+            pass
+    return backend.refine(request(by_id=False))
 
 
 def _final_B(demo: Demo) -> np.ndarray:
@@ -258,15 +288,7 @@ def solve(
     if refine:
         start = time.perf_counter()
         energy = task.energy if len(task.energy) else None
-        refined = backend.refine(
-            RefineRequest(
-                task.categories["B"],
-                clouds["B"],
-                candidates,
-                [EnergyTerm(task.categories["A"], clouds["A"], energy, task.energy_hidden)],
-                cfg.collision_weight,
-            )
-        )
+        refined = _refine(backend, task, clouds, candidates, energy, cfg.collision_weight, stage_A.cloud_id, stage_B.cloud_id)
         timings["refine_s"] = time.perf_counter() - start
         # by energy, but those far above their stage B's best loss after all the close ones, and
         # those through A after all; which request pose each refined one is (so its frame) is
