@@ -182,6 +182,64 @@ def generalisation_table(results_dir: Path) -> str:
     )
 
 
+DEMO_STAGES = ("perception", "solve", "grasp", "plan", "pick", "carry", "locate", "place")
+DEMO_TARGET = {"mug_on_rack": 90, "bowl_on_mug": 95, "bottle_in_container": 95}  # %, on real meshes 85
+DEMO_TARGET_REAL = 85
+
+
+def _demo_arguments(command: str) -> tuple[int, str]:
+    """A `rndf demo` record's first seed and its --objects, read off the command it names."""
+    words = shlex.split(command)
+    seed = int(words[words.index("--seed") + 1]) if "--seed" in words else 0
+    objects = []
+    if "--objects" in words:
+        for word in words[words.index("--objects") + 1 :]:
+            if word.startswith("--"):
+                break
+            objects.append(word)
+    return seed, " ".join(objects) or "procedural"
+
+
+def pick_and_place_table(results_dir: Path) -> str:
+    """Per `rndf demo --episodes --save docs/results/demo_*.json` record: the episodes' success,
+    the stages they got through, and the misses by kind, beside the target."""
+    rows = []
+    for path in sorted(results_dir.glob("demo_*.json")):
+        rec = json.loads(path.read_text())
+        f = rec["figures"]
+        seed, objects = _demo_arguments(rec["command"])
+        kind = object_set(objects)
+        misses: dict[str, int] = {}
+        for miss in f.get("misses", []):
+            key = _miss(miss["reason"]).split(":")[0] if " blocked" in miss["reason"] else miss["reason"].split(" (")[0]
+            misses[key] = misses.get(key, 0) + 1
+        target = DEMO_TARGET_REAL if kind == "real objects" else DEMO_TARGET.get(f["task"], "")
+        rows.append(
+            [
+                f["task"],
+                kind,
+                seed,
+                f"{seed}-{seed + f['episodes'] - 1}",
+                rec["date"].split()[0],
+                f"{_percent(f['success_rate'])} ({f['episodes']})",
+                *[f.get(f"{stage}_ok", "") for stage in DEMO_STAGES],
+                ", ".join(f"{k}: {n}" for k, n in sorted(misses.items(), key=lambda kv: -kv[1])),
+                str(target),
+            ]
+        )
+    if not rows:
+        return ""
+    head = ["task", "objects", "seeds", "measured", "success", *DEMO_STAGES, "misses", "target"]
+    body = ("| " + " | ".join([*r[:2], *r[3:]]) + " |" for r in sorted(rows, key=lambda r: (r[0], r[1] != "in-family", r[1], r[2])))
+    lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|", *body]
+    return (
+        "\n## Pick and place through the services\n\nEvery `rndf demo --episodes N --save docs/results/demo_*.json` "
+        "record: success in % (episodes), and per stage the episodes that got through it of those that reached it "
+        "(`locate`: B seen in the hand at the pre-place), on the code of the day it was measured; the full "
+        "records follow below.\n\n" + "\n".join(lines) + "\n"
+    )
+
+
 def success_table(results_dir: Path) -> str:
     cells = success_cells(results_dir)
     if not cells:
@@ -312,6 +370,7 @@ def render(results_dir: Path) -> str:
         HEADER,
         success_table(results_dir),
         generalisation_table(results_dir),
+        pick_and_place_table(results_dir),
         keypoint_noise_table(results_dir),
         recordings_list(results_dir),
     ]

@@ -109,3 +109,25 @@ def test_rerun_judges_a_record_by_whether_it_was_saved_not_by_the_exit_code(tmp_
     saves_then_fails = [sys.executable, "-c", f"import pathlib, sys; pathlib.Path({str(record)!r}).write_text('{{}}'); sys.exit(1)"]
     outcomes = rerun([(record, saves_then_fails)], lanes=1, log_dir=tmp_path / "logs")
     assert outcomes[record] == RerunOutcome(1, True)
+
+
+def test_pick_and_place_records_get_one_row_each_with_their_seeds_objects_and_misses(tmp_path):
+    def demo_record(name, command, **figures):
+        stages = {f"{s}_ok": "10/10" for s in ("perception", "solve", "grasp", "plan", "pick", "carry", "locate", "place")}
+        body = {"task": "mug_on_rack", "episodes": 10, "success_rate": 0.8, **stages, **figures}
+        (tmp_path / f"{name}.json").write_text(
+            json.dumps({"title": name, "command": command, "date": "2026-12-23 04:00 UTC", "figures": body})
+        )
+
+    misses = [
+        {"seed": 103, "reason": "place blocked: tracking error 0.100 rad at the end (blocked by contact?)"},
+        {"seed": 104, "reason": "failed: hanging"},
+    ]
+    demo_record("demo_b", "rndf demo --task mug_on_rack --seed 100 --episodes 10 --save docs/results/demo_b.json", misses=misses)
+    demo_record(
+        "demo_a", "rndf demo --task mug_on_rack --episodes 10 --objects mug=assets/real-meshes/mug --record-dir x", success_rate=0.9
+    )
+    lines = [line for line in render(tmp_path).splitlines() if line.startswith("| mug_on_rack |")]
+    assert lines[0].startswith("| mug_on_rack | in-family | 100-109 | 2026-12-23 | 80 (10) | 10/10")
+    assert "place blocked: 1, failed: hanging: 1 | 90 |" in lines[0]
+    assert lines[1].startswith("| mug_on_rack | real objects | 0-9 | 2026-12-23 | 90 (10)") and lines[1].endswith("| 85 |")
