@@ -11,6 +11,7 @@ lie mostly near where it is expected, registered to its earlier cloud by ICP (op
 
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
@@ -21,6 +22,8 @@ from rndf_perception.config import PerceptionConfig
 from rndf_protocol.camera import backproject
 from rndf_protocol.errors import InvalidArgument, NotFound
 from rndf_protocol.messages import LocateReply, LocateRequest, Pose, SegmentReply, SegmentRequest, transform_points
+
+_RANSAC = threading.Lock()
 
 
 class PerceptionCore:
@@ -46,7 +49,12 @@ class PerceptionCore:
         near_table = np.abs(points[:, 2] - self.cfg.table_height) < 0.03
         if near_table.sum() > 100:
             pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[near_table]))
-            (a, b, c, d), _ = pcd.segment_plane(self.cfg.plane_distance, 3, 200)
+            # open3d's RANSAC samples from one process-wide generator: seeded for each fit (and one
+            # fit at a time), the same frames give the same plane, so a seed gives the same
+            # episode (unseeded, a rack's cloud came out a point apart and the episode diverged)
+            with _RANSAC:
+                o3d.utility.random.seed(0)
+                (a, b, c, d), _ = pcd.segment_plane(self.cfg.plane_distance, 3, 200)
             normal = np.array([a, b, c])
             if abs(normal[2]) > 0.9:  # horizontal: the table, not the side of a box
                 dist = (points @ normal + d) / np.linalg.norm(normal)

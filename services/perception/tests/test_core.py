@@ -68,3 +68,16 @@ def test_one_object_is_not_found_and_bad_requests_are_invalid(core):
         core.segment(SegmentRequest(frames, {"A": "mug", "B": "bowl"}))
     with pytest.raises(InvalidArgument, match="roles A and B"):
         core.segment(SegmentRequest(frames, {"A": "mug"}))
+
+
+def test_the_same_frames_give_the_same_clouds(core):
+    """The table's RANSAC is seeded: noisy depth, segmented again and again, to the bit."""
+    frames = _frames(
+        [(np.array([0.6, 0.2, TABLE]), np.array([0.08, 0.08, 0.1])), (np.array([0.6, -0.2, TABLE]), np.array([0.06, 0.1, 0.06]))]
+    )
+    rng = np.random.default_rng(0)
+    noisy = [CameraFrame(f.depth + rng.normal(0, 0.002, f.depth.shape) * (f.depth > 0), f.intrinsics, f.T_world_cam) for f in frames]
+    replies = [core.segment(SegmentRequest(noisy, {"A": "mug", "B": "bowl"})) for _ in range(4)]
+    for reply in replies[1:]:
+        for role in ("A", "B"):
+            np.testing.assert_array_equal(reply.clouds[role], replies[0].clouds[role])

@@ -87,11 +87,14 @@ class SimCore:
         with self._lock:
             final, force = self.world.follow(traj.times, traj.positions, traj.gripper, stop_force_n=req.stop_force_n)
             tool = Pose(self.world.tcp_pose())
+            contacts = self.world.contacts()
         if force is not None:
             return ExecuteReply(True, f"stopped by a contact of {np.linalg.norm(force):.1f} N", final, True, force, tool)
         error = float(np.abs(final - traj.positions[-1]).max())
-        ok = error < 0.05
-        return ExecuteReply(ok, "ok" if ok else f"tracking error {error:.3f} rad at the end (blocked by contact?)", final, tool_pose=tool)
+        if error < 0.05:
+            return ExecuteReply(True, "ok", final, tool_pose=tool)
+        held_up = f"in contact: {', '.join(contacts)}" if contacts else "no contact now"
+        return ExecuteReply(False, f"tracking error {error:.3f} rad at the end ({held_up})", final, tool_pose=tool)
 
     def judge(self, req: JudgeRequest) -> JudgeReply:
         from rndf_sim.relations import judge

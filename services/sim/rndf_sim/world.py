@@ -360,6 +360,26 @@ class World:
                     force += c[9] * np.asarray(c[7])
         return force
 
+    def contacts(self) -> list[str]:
+        """What the arm, and what its fingers hold, touch besides each other, as "part-body" pairs
+        (e.g. "panda_link6-A", "B (held)-A", "panda_hand-table"): why a motion was blocked."""
+        names = {body: role for role, body in self.objects.items()} | {self.table: "table", self.plane: "ground"}
+        touching = pb.getContactPoints(bodyA=self.robot, physicsClientId=self.client)
+        held = {c[2] for c in touching if c[3] in FINGER_JOINTS}
+        found = set()
+        for c in touching:
+            if c[2] == self.robot or (c[2] in held and c[3] in HAND_LINKS):
+                continue
+            link = pb.getJointInfo(self.robot, c[3], physicsClientId=self.client)[12].decode() if c[3] >= 0 else "panda_base"
+            found.add(f"{link}-{names.get(c[2], c[2])}")
+        for body in held:
+            found |= {
+                f"{names.get(body, body)} (held)-{names.get(c[2], c[2])}"
+                for c in pb.getContactPoints(bodyA=body, physicsClientId=self.client)
+                if c[2] != self.robot
+            }
+        return sorted(found)
+
     # --- cameras ------------------------------------------------------------------------------
 
     def render(self, camera: Camera) -> tuple[np.ndarray, np.ndarray]:

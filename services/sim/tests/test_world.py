@@ -173,3 +173,28 @@ def _shifted(dy: float) -> np.ndarray:
     T = np.eye(4)
     T[1, 3] = dy
     return T
+
+
+def test_a_blocked_motion_names_what_the_arm_ran_into():
+    from rndf_protocol.messages import ExecuteRequest, Trajectory
+
+    world = World()
+    try:
+        core = SimCore(world)
+        swung = np.array(HOME)
+        swung[0] = 0.6
+        world.reset_robot(swung, 0.08)
+        box = make_object("container", 1001)
+        T = np.eye(4)
+        T[:3, 3] = world.tcp_pose()[:3, 3] - [0.0, 0.0, box.mesh.extents[2] / 2]  # where the hand will be
+        world.add_object("A", box, T, fixed=True)
+        world.reset_robot(HOME, 0.08)
+        positions = np.stack([HOME, swung])
+        reply = core.follow(ExecuteRequest(Trajectory(np.array([0.0, 1.5]), positions, np.full(2, 0.08))))
+        assert not reply.ok and "tracking error" in reply.message
+        assert "in contact:" in reply.message and "-A" in reply.message, reply.message
+        world.reset_robot(HOME, 0.08)
+        world.step(0.05)
+        assert world.contacts() == []
+    finally:
+        world.close()
