@@ -179,7 +179,11 @@ class DescriptorCore:
                 raise NotFound(f"{name}: cloud {cloud_id} is not held by this descriptor (evicted, or another replica's): send its points")
             return held.points, (version, cloud_id)
         points = np.ascontiguousarray(self.check(points, name))
-        return points, (version, hashlib.blake2b(points.tobytes(), digest_size=16).hexdigest())
+        digest = hashlib.blake2b(
+            f"{points.dtype.str}{points.shape}".encode(), digest_size=16
+        )  # the same bytes as another dtype are another cloud
+        digest.update(points.tobytes())
+        return points, (version, digest.hexdigest())
 
     def _encoded(
         self, category: str, points: np.ndarray, key: tuple[str, str], queries: np.ndarray | None
