@@ -11,6 +11,7 @@ import os
 import shlex
 import subprocess
 import sys
+from collections import Counter
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -182,8 +183,7 @@ def generalisation_table(results_dir: Path) -> str:
     )
 
 
-DEMO_STAGES = ("perception", "solve", "grasp", "plan", "pick", "carry", "locate", "place")
-DEMO_TARGET = {"mug_on_rack": 90, "bowl_on_mug": 95, "bottle_in_container": 95}  # %, on real meshes 85
+DEMO_TARGET = {"mug_on_rack": 90, "bowl_on_mug": 95, "bottle_in_container": 95}  # %
 DEMO_TARGET_REAL = 85
 
 
@@ -202,41 +202,39 @@ def _demo_arguments(command: str) -> tuple[int, str]:
 
 def pick_and_place_table(results_dir: Path) -> str:
     """Per `rndf demo --episodes --save docs/results/demo_*.json` record: the episodes' success,
-    the stages they got through, and the misses by kind, beside the target."""
+    the stages they got through (the record's `<stage>_ok` figures), and the misses by kind,
+    beside the target."""
+    records = [json.loads(path.read_text()) for path in sorted(results_dir.glob("demo_*.json"))]
+    if not records:
+        return ""
+    stages = list(dict.fromkeys(k.removesuffix("_ok") for rec in records for k in rec["figures"] if k.endswith("_ok")))
     rows = []
-    for path in sorted(results_dir.glob("demo_*.json")):
-        rec = json.loads(path.read_text())
+    for rec in records:
         f = rec["figures"]
         seed, objects = _demo_arguments(rec["command"])
         kind = object_set(objects)
-        misses: dict[str, int] = {}
-        for miss in f.get("misses", []):
-            key = _miss(miss["reason"]).split(":")[0] if " blocked" in miss["reason"] else miss["reason"].split(" (")[0]
-            misses[key] = misses.get(key, 0) + 1
-        target = DEMO_TARGET_REAL if kind == "real objects" else DEMO_TARGET.get(f["task"], "")
-        rows.append(
-            [
-                f["task"],
-                kind,
-                seed,
-                f"{seed}-{seed + f['episodes'] - 1}",
-                rec["date"].split()[0],
-                f"{_percent(f['success_rate'])} ({f['episodes']})",
-                *[f.get(f"{stage}_ok", "") for stage in DEMO_STAGES],
-                ", ".join(f"{k}: {n}" for k, n in sorted(misses.items(), key=lambda kv: -kv[1])),
-                str(target),
-            ]
+        # "place blocked: tracking error ..." -> "place blocked"; a judge's verdict without its detail
+        misses = Counter(
+            m["reason"].split(":")[0] if " blocked" in m["reason"] else m["reason"].split(" (")[0] for m in f.get("misses", [])
         )
-    if not rows:
-        return ""
-    head = ["task", "objects", "seeds", "measured", "success", *DEMO_STAGES, "misses", "target"]
-    body = ("| " + " | ".join([*r[:2], *r[3:]]) + " |" for r in sorted(rows, key=lambda r: (r[0], r[1] != "in-family", r[1], r[2])))
-    lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|", *body]
+        cells = [
+            f["task"],
+            kind,
+            f"{seed}-{seed + f['episodes'] - 1}",
+            rec["date"].split()[0],
+            f"{_percent(f['success_rate'])} ({f['episodes']})",
+            *[f.get(f"{stage}_ok", "") for stage in stages],
+            ", ".join(f"{k}: {n}" for k, n in misses.most_common()),
+            str(DEMO_TARGET_REAL if kind == "real objects" else DEMO_TARGET.get(f["task"], "")),
+        ]
+        rows.append(((f["task"], kind != "in-family", kind, seed), cells))
+    head = ["task", "objects", "seeds", "measured", "success", *stages, "misses", "target"]
+    body = ["| " + " | ".join(cells) + " |" for _, cells in sorted(rows)]
     return (
         "\n## Pick and place through the services\n\nEvery `rndf demo --episodes N --save docs/results/demo_*.json` "
         "record: success in % (episodes), and per stage the episodes that got through it of those that reached it "
         "(`locate`: B seen in the hand at the pre-place), on the code of the day it was measured; the full "
-        "records follow below.\n\n" + "\n".join(lines) + "\n"
+        "records follow below.\n\n" + "\n".join(["| " + " | ".join(head) + " |", "|---" * len(head) + "|", *body]) + "\n"
     )
 
 

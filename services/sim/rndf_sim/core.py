@@ -87,10 +87,10 @@ class SimCore:
         with self._lock:
             final, force = self.world.follow(traj.times, traj.positions, traj.gripper, stop_force_n=req.stop_force_n)
             tool = Pose(self.world.tcp_pose())
-            contacts = self.world.contacts()
+            error = float(np.abs(final - traj.positions[-1]).max())
+            contacts = self.world.contacts() if force is None and error >= 0.05 else []  # why it was held up
         if force is not None:
             return ExecuteReply(True, f"stopped by a contact of {np.linalg.norm(force):.1f} N", final, True, force, tool)
-        error = float(np.abs(final - traj.positions[-1]).max())
         if error < 0.05:
             return ExecuteReply(True, "ok", final, tool_pose=tool)
         held_up = f"in contact: {', '.join(contacts)}" if contacts else "no contact now"
