@@ -376,6 +376,9 @@ class PlanRequest:
     gripper: list[float] = field(default_factory=list)  # per waypoint: opening width once there (m)
     carried: np.ndarray | None = field(default=None, metadata=array(None, 3))  # held object's points, tool frame
     gripper_start: float | None = None  # opening width held on the way to the first waypoint (m); None: open
+    # the object the straight moves go to (to grasp it): free-space motions keep clear of it as
+    # of the obstacles; the straight ones may reach it
+    target: np.ndarray | None = field(default=None, metadata=array(None, 3))
 
 
 @dataclass

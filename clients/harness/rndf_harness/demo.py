@@ -264,11 +264,14 @@ def by_place_approach(grasps: list, places: list[np.ndarray]) -> list[tuple[int,
     return sorted(pairs, key=lambda pair: _awkward(places[pair[0]] @ pair[1].pose.matrix))
 
 
-def pick_request(start: np.ndarray, G: np.ndarray, obstacles: np.ndarray | None = None) -> PlanRequest:
-    """Above the grasp along its approach, straight in, close, straight up by LIFT_M."""
+def pick_request(start: np.ndarray, G: np.ndarray, obstacles: np.ndarray | None = None, target: np.ndarray | None = None) -> PlanRequest:
+    """Above the grasp along its approach (clear of `target`, the object to grasp), straight in,
+    close, straight up by LIFT_M."""
     pre_grasp = _offset(G, -G[:3, 2] * APPROACH_M)
     lifted = _offset(G, np.array([0.0, 0.0, LIFT_M]))
-    return PlanRequest(start, [pre_grasp, Pose(G), Pose(G), lifted], obstacles, [False, True, True, True], [0.08, 0.08, 0.0, 0.0])
+    return PlanRequest(
+        start, [pre_grasp, Pose(G), Pose(G), lifted], obstacles, [False, True, True, True], [0.08, 0.08, 0.0, 0.0], target=target
+    )
 
 
 def _pre_place(place: np.ndarray, approach: np.ndarray) -> Pose:
@@ -333,7 +336,7 @@ def plan_pick_and_place(
         carried = transform_points(np.linalg.inv(G), clouds["B"])  # in the hand's frame
         stage = "pick"
         try:
-            pick = call(session, keys.verb("planner", "plan"), pick_request(start, G, clouds["A"]), PlanReply, timeout)
+            pick = call(session, keys.verb("planner", "plan"), pick_request(start, G, clouds["A"], clouds["B"]), PlanReply, timeout)
             stage = "place"
             carry_plan = carry_request(pick.trajectory.positions[-1], place, approach, carried, clouds["A"])
             carry = call(session, keys.verb("planner", "plan"), carry_plan, PlanReply, timeout)

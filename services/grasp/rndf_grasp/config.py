@@ -9,7 +9,7 @@ from rndf_protocol.config import ServiceConfig
 
 @dataclass(frozen=True)
 class GraspConfig(ServiceConfig):
-    max_width: float = 0.075  # Panda fingers open to 8 cm; keep a margin
+    max_width: float = 0.065  # Panda fingers open to 8 cm: 7.5 mm a side (at 2.5 mm the fingertips landed on a mug wider lower down)
     min_width: float = 0.002  # thin walls (a bowl's rim) are grasped across their thickness
     finger_depth: float = 0.03  # how deep the fingers reach past the contacts, along the approach
     antipodal_deg: float = 15.0  # friction cone half-angle both contact normals must fall in

@@ -44,10 +44,10 @@ class PlannerCore:
         T[:3, 3] = cfg.base
         self.robot = Panda(T)
 
-    def _linear(self, scene: Scene, q: np.ndarray, goal: np.ndarray, index: int) -> list[np.ndarray]:
+    def _linear(self, obstacles: np.ndarray, q: np.ndarray, goal: np.ndarray, index: int) -> list[np.ndarray]:
         """Straight tool line; the held object may touch the obstacles here (that is the point of a
-        final approach: it ends in contact), so only the arm is checked."""
-        scene = Scene(scene.robot, scene.obstacles, scene.table_height)
+        final approach: it ends in contact), so only the arm is checked, its fingertips not."""
+        scene = Scene(self.robot, obstacles, self.cfg.table_height)
         start = self.robot.fk(q)
         n = max(2, int(np.ceil(np.linalg.norm(goal[:3, 3] - start[:3, 3]) / self.cfg.linear_step_m)) + 1)
         path = []
@@ -83,7 +83,9 @@ class PlannerCore:
             raise InvalidArgument("start: outside the Panda's joint limits")
         q = np.clip(q, self.robot.lower, self.robot.upper)
         obstacles = np.zeros((0, 3)) if req.obstacles is None else np.asarray(req.obstacles, float)
-        scene = Scene(self.robot, obstacles, self.cfg.table_height, req.carried, **self._level_carry(req, q))
+        # free-space motions keep clear of the object the straight ones go to, as of the obstacles
+        kept_clear = obstacles if req.target is None else np.concatenate([obstacles, np.asarray(req.target, float)])
+        free = Scene(self.robot, kept_clear, self.cfg.table_height, req.carried, **self._level_carry(req, q))
         rng = np.random.default_rng(0)
         # a plan that starts while holding something (a place) must not open on its way
         width = self.cfg.open_width if req.gripper_start is None else float(req.gripper_start)
@@ -92,8 +94,9 @@ class PlannerCore:
         path, widths = [q], [width]
         for k, pose in enumerate(req.waypoints):
             if req.linear and req.linear[k]:
-                segment = self._linear(scene, q, pose.matrix, k)
+                segment = self._linear(obstacles, q, pose.matrix, k)
             else:
+                scene = free.with_fingers(width)
                 goal = self.robot.ik(pose.matrix, [q], rng=rng, random_seeds=GOAL_IK_SEEDS, accept=scene.valid)
                 if goal is None:
                     reachable = self.robot.ik(pose.matrix, [q], rng=rng) is not None

@@ -1,9 +1,11 @@
 """The Panda's kinematics with pinocchio: forward kinematics of the tool-centre frame, damped
-least-squares IK from several seeds within joint limits, and a sphere model for collision
-checks against point clouds.
+least-squares IK from several seeds within joint limits, a sphere model for collision checks
+against point clouds, and the one self-collision the arm can reach: the hand folded onto its
+forearm.
 
 The model is the URDF shipped beside this file (pybullet_data's Panda, Apache-2.0), fingers
-locked open. `T_world_base` places the robot in the world (on the table).
+locked open, with the collision meshes of the forearm, the hand and the fingers
+(`robot/meshes`, the same licence). `T_world_base` places the robot in the world (on the table).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+import coal
 import numpy as np
 import pinocchio as pin
 
@@ -32,6 +35,31 @@ SPHERES = [
     ("panda_hand", (0.0, -0.05, 0.03), 0.035),
     ("panda_hand", (0.0, 0.0, 0.03), 0.035),
 ]
+# the fingertips, one sphere each, at the opening the gripper has on a motion (the TCP is at z
+# 0.105 in the hand's frame): unmodelled, they brushed a rack on a carry, and open, the mug about
+# to be grasped on the way to it; left out along a straight final approach, which ends beside
+# the object (the grasp service checks the fingers at the grasp and the place)
+FINGERTIP_Z_M = 0.093
+FINGERTIP_RADIUS_M = 0.02
+FINGER_THICKNESS_M = 0.008  # from the pad to the finger's middle
+
+
+MESHES = Path(__file__).with_name("robot") / "meshes"
+# Bending the wrist (joint 6) below about 0.7 rad folds the hand onto the forearm (link 5) for
+# most turns of joint 7: in a demo carry the hand met it and held the arm 0.3 rad off its path,
+# with nothing else touched. The other links cannot meet inside the joint limits (none of 4000
+# random configurations of the simulated arm did). Checked between the links' convex hulls, as
+# the simulator collides them; closer than this counts as touching.
+SELF_CLEARANCE_M = 0.005
+FOLDED_BELOW_RAD = 1.0  # joint 6 above this keeps the hand 3 cm or more off the forearm whatever joint 7 does
+# (link, mesh, yaw of the mesh in the link's frame): the hand and its fingers as the URDF has them
+HAND_PARTS = (("panda_hand", "hand.obj", 0.0), ("panda_leftfinger", "finger.obj", 0.0), ("panda_rightfinger", "finger.obj", np.pi))
+
+
+def _convex(mesh: str) -> coal.ConvexBase:
+    bvh = coal.MeshLoader().load(str(MESHES / mesh))
+    bvh.buildConvexHull(True, "Qt")
+    return bvh.convex
 
 
 class Panda:
@@ -48,18 +76,48 @@ class Panda:
         self.velocity_limit = self.model.velocityLimit.copy()
         self.T_world_base = np.eye(4) if T_world_base is None else np.asarray(T_world_base, float)
         self._sphere_frames = [(self.model.getFrameId(f), np.asarray(o), r) for f, o, r in SPHERES]
+        self._hand_frame = self.model.getFrameId("panda_hand")
+        self._forearm = (self.model.getFrameId("panda_link5"), _convex("link5.obj"))
+        self._hand = [
+            (self.model.getFrameId(f), _convex(m), pin.SE3(pin.rpy.rpyToMatrix(0, 0, yaw), np.zeros(3))) for f, m, yaw in HAND_PARTS
+        ]
 
     def fk(self, q: np.ndarray) -> np.ndarray:
         """World pose of the tool-centre frame."""
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
         return self.T_world_base @ self.data.oMf[self.tcp].homogeneous
 
-    def spheres(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(K, 3) world centres and (K,) radii of the collision spheres at q."""
+    def spheres(self, q: np.ndarray, finger_width: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(K, 3) world centres and (K,) radii of the collision spheres at q; with `finger_width`
+        (the gripper's opening, m), the two fingertips' last."""
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
         centres = [self.data.oMf[f].act(o) for f, o, _ in self._sphere_frames]
+        radii = [r for _, _, r in self._sphere_frames]
+        if finger_width is not None:
+            hand = self.data.oMf[self._hand_frame]
+            y = finger_width / 2 + FINGER_THICKNESS_M
+            centres += [hand.act(np.array([0.0, side * y, FINGERTIP_Z_M])) for side in (-1, 1)]
+            radii += [FINGERTIP_RADIUS_M] * 2
         world = transform_points(self.T_world_base, np.asarray(centres))
-        return world, np.array([r for _, _, r in self._sphere_frames])
+        return world, np.array(radii)
+
+    def self_collides(self, q: np.ndarray) -> bool:
+        """Whether the hand or a finger comes within SELF_CLEARANCE_M of the forearm at q."""
+        if q[5] > FOLDED_BELOW_RAD:
+            return False
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
+        frame, forearm = self._forearm
+        at = self.data.oMf[frame]
+        request, result = coal.DistanceRequest(), coal.DistanceResult()
+        for part_frame, part, offset in self._hand:
+            relative = at.actInv(self.data.oMf[part_frame] * offset)  # the part in the forearm's frame
+            result.clear()
+            if (
+                coal.distance(forearm, coal.Transform3s(), part, coal.Transform3s(relative.rotation, relative.translation), request, result)
+                < SELF_CLEARANCE_M
+            ):
+                return True
+        return False
 
     def ik(
         self,

@@ -1,7 +1,8 @@
 """Collision-free joint-space paths (OMPL RRT-Connect) and their timing (toppra).
 
-Validity of a configuration: every collision sphere of the arm (and of the carried object's
-points, attached to the tool frame) keeps clear of the obstacle cloud and above the table, and a
+Validity of a configuration: the hand keeps off the forearm (`Panda.self_collides`), every
+collision sphere of the arm (and of the carried object's points, attached to the tool frame)
+keeps clear of the obstacle cloud and above the table, and a
 carried object that must stay level (its `level` axis, in the tool frame) keeps within
 `max_tilt_deg` of vertical.
 A straight joint-space segment is tried first; OMPL is asked only when it collides.
@@ -9,6 +10,7 @@ A straight joint-space segment is tried first; OMPL is asked only when it collid
 
 from __future__ import annotations
 
+import copy
 import functools
 import hashlib
 import itertools
@@ -59,6 +61,7 @@ class Scene:
         margin: float = 0.01,
         level: np.ndarray | None = None,
         max_tilt_deg: float = 180.0,
+        finger_width: float | None = None,
     ) -> None:
         """`carried`: the held object's points, in the tool frame. A motion holding it is checked
         for them continuously, not only at the arm's checks: a mug on a 0.05 rad step moves up to
@@ -71,9 +74,18 @@ class Scene:
         self.margin = margin
         self.level = level  # (3,) unit axis in the tool frame that must point up, or None
         self.min_level_cos = float(np.cos(np.radians(max_tilt_deg)))
+        self.finger_width = finger_width  # the gripper's opening on this motion: its fingertips are checked too; None: not
+
+    def with_fingers(self, width: float) -> Scene:
+        """This scene checking the fingertips too, at the opening `width` (m)."""
+        scene = copy.copy(self)  # the obstacles' tree shared
+        scene.finger_width = width
+        return scene
 
     def _arm_valid(self, q: np.ndarray) -> bool:
-        centres, radii = self.robot.spheres(q)
+        if self.robot.self_collides(q):
+            return False
+        centres, radii = self.robot.spheres(q, self.finger_width)
         if np.any(centres[2:, 2] - radii[2:] < self.table_height):  # the lowest links sit near the base
             return False
         if self.tree is not None and np.any(self.tree.query(centres)[0] < radii + self.margin):

@@ -186,3 +186,41 @@ def test_the_same_request_plans_the_same_path_whatever_was_planned_before(core):
     again = core.plan(request).trajectory
     np.testing.assert_array_equal(first.positions, again.positions)
     assert len(first.times) > 2 and not Scene(core.robot, wall, core.cfg.table_height).segment_valid(start, first.positions[-1])
+
+
+def test_a_wrist_folded_onto_the_forearm_is_not_a_valid_configuration(core):
+    """Joint 6 near its lower limit brings the hand onto link 5 for most turns of joint 7 (the
+    simulated arm stuck there on a carry, 0.3 rad off its path); home and the same arm with the
+    wrist straightened are clear."""
+    scene = Scene(core.robot, np.zeros((0, 3)), core.cfg.table_height)
+    folded = HOME.copy()
+    folded[5:] = [0.0, 2.356]
+    assert core.robot.self_collides(folded) and not scene.valid(folded)
+    assert not core.robot.self_collides(HOME) and scene.valid(HOME)
+
+
+def test_the_fingertips_are_checked_on_free_motions_and_not_on_straight_ones(core):
+    """A point between closed fingertips (at the tool centre), or at an open one, blocks a
+    free-space goal there; open fingers pass either side of the first, and the arm alone (the
+    check of a straight final approach, which ends beside its object) clears both."""
+    robot = core.robot
+    q = robot.ik(_down(0.5, 0.1, 0.85).matrix, [HOME])
+    tcp = robot.fk(q)
+    between, at_open_finger = tcp[:3, 3], tcp[:3, 3] + 0.045 * tcp[:3, 1]
+    for point in (between, at_open_finger):
+        assert Scene(robot, point[None], core.cfg.table_height).valid(q)
+    assert not Scene(robot, between[None], core.cfg.table_height).with_fingers(0.0).valid(q)
+    assert Scene(robot, between[None], core.cfg.table_height).with_fingers(0.08).valid(q)
+    assert not Scene(robot, at_open_finger[None], core.cfg.table_height).with_fingers(0.08).valid(q)
+
+
+def test_free_motions_keep_clear_of_the_target_and_straight_ones_reach_it(core):
+    """`target` (the object to grasp, here just where the open fingertips would close on it):
+    the hand may not arrive round it through free space, but the straight way in plans."""
+    above = _down(0.5, 0.1, 0.85)
+    grasp = _down(0.5, 0.1, 0.75)
+    target = grasp.matrix[:3, 3] + np.outer([-1.0, 1.0], 0.045 * grasp.matrix[:3, 1])
+    with pytest.raises(NotFound):
+        core.plan(PlanRequest(HOME, [grasp], target=target))
+    plan = core.plan(PlanRequest(HOME, [above, grasp], linear=[False, True], target=target))
+    np.testing.assert_allclose(core.robot.fk(plan.trajectory.positions[-1]), grasp.matrix, atol=2e-3)

@@ -26,6 +26,7 @@ TABLE_HEIGHT = 0.625  # top of pybullet_data's table/table.urdf
 ARM_JOINTS = list(range(7))
 FINGER_JOINTS = [9, 10]
 HAND_LINKS = (8, 9, 10)  # panda_hand and its fingers: what a wrist force sensor carries
+FOREARM_END = 6  # links below this (panda_link1-6) are the arm proper: the hand touching one is a self-collision
 TCP_LINK = 11  # panda_grasptarget: between the fingertips, z approach, y closing
 HOME = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
 WORKSPACE_CENTRE = np.array([0.55, 0.0, TABLE_HEIGHT])
@@ -362,23 +363,30 @@ class World:
 
     def contacts(self) -> list[str]:
         """What the arm, and what its fingers hold, touch besides each other, as "part-body" pairs
-        (e.g. "panda_link6-A", "B (held)-A", "panda_hand-table"): why a motion was blocked."""
+        (e.g. "panda_link6-A", "B (held)-A", "panda_hand-table", "panda_hand-panda_link5",
+        "B (held)-panda_link6"): why a motion was blocked."""
         names = {body: role for role, body in self.objects.items()} | {self.table: "table", self.plane: "ground"}
         touching = pb.getContactPoints(bodyA=self.robot, physicsClientId=self.client)
         held = {c[2] for c in touching if c[3] in FINGER_JOINTS}
         found = set()
         for c in touching:
+            if c[2] == self.robot:
+                hand, arm = sorted((c[3], c[4]), reverse=True)
+                if hand in HAND_LINKS and arm < FOREARM_END:  # the hand folded onto the arm
+                    found.add(f"{self._link_name(hand)}-{self._link_name(arm)}")
             if c[2] == self.robot or (c[2] in held and c[3] in HAND_LINKS):
                 continue
-            link = pb.getJointInfo(self.robot, c[3], physicsClientId=self.client)[12].decode() if c[3] >= 0 else "panda_base"
-            found.add(f"{link}-{names.get(c[2], c[2])}")
+            found.add(f"{self._link_name(c[3])}-{names.get(c[2], c[2])}")
         for body in held:
-            found |= {
-                f"{names.get(body, body)} (held)-{names.get(c[2], c[2])}"
-                for c in pb.getContactPoints(bodyA=body, physicsClientId=self.client)
-                if c[2] != self.robot
-            }
+            for c in pb.getContactPoints(bodyA=body, physicsClientId=self.client):
+                if c[2] != self.robot:
+                    found.add(f"{names.get(body, body)} (held)-{names.get(c[2], c[2])}")
+                elif c[4] not in HAND_LINKS:  # the held object pressed against the arm itself
+                    found.add(f"{names.get(body, body)} (held)-{self._link_name(c[4])}")
         return sorted(found)
+
+    def _link_name(self, link: int) -> str:
+        return pb.getJointInfo(self.robot, link, physicsClientId=self.client)[12].decode() if link >= 0 else "panda_base"
 
     # --- cameras ------------------------------------------------------------------------------
 

@@ -198,3 +198,17 @@ def test_a_blocked_motion_names_what_the_arm_ran_into():
         assert world.contacts() == []
     finally:
         world.close()
+
+
+def test_a_wrist_folded_onto_the_forearm_is_named_as_such():
+    """The hand pressed on its own forearm (joint 6 at 0, joint 7 turned) is a contact the
+    message names, as a planner that missed it would need to know."""
+    world = World()
+    try:
+        folded = np.array(HOME)
+        folded[5:] = [0.0, 2.356]
+        world.reset_robot(folded, 0.08)
+        world.step(0.05)
+        assert "panda_hand-panda_link5" in world.contacts(), world.contacts()
+    finally:
+        world.close()
