@@ -51,7 +51,7 @@ MESHES = Path(__file__).with_name("robot") / "meshes"
 # random configurations of the simulated arm did). Checked between the links' convex hulls, as
 # the simulator collides them; closer than this counts as touching.
 SELF_CLEARANCE_M = 0.005
-FOLDED_BELOW_RAD = 1.0  # joint 6 above this keeps the hand 3 cm or more off the forearm whatever joint 7 does
+FOLDED_BELOW_RAD = 1.0  # joint 6 above this keeps the hand off the forearm whatever joint 7 does (the last contact: 0.87 rad)
 # (link, mesh, yaw of the mesh in the link's frame): the hand and its fingers as the URDF has them
 HAND_PARTS = (("panda_hand", "hand.obj", 0.0), ("panda_leftfinger", "finger.obj", 0.0), ("panda_rightfinger", "finger.obj", np.pi))
 
