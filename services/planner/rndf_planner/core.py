@@ -24,6 +24,8 @@ GOAL_IK_SEEDS = 16
 # a measured start may lie this far past a limit (a joint pushed there under load: one demo
 # episode's state after the carry was refused); it is planned from the nearest one within them
 START_LIMIT_SLACK_RAD = 0.02
+# a finger pad's half extents across the closing line and along the approach, about the TCP
+FINGER_PAD_HALF_M = (0.011, 0.02)
 
 
 def _interpolate_pose(a: np.ndarray, b: np.ndarray, s: float) -> np.ndarray:
@@ -71,6 +73,16 @@ class PlannerCore:
             return {"level": level, "max_tilt_deg": self.cfg.carry_tilt_deg}
         return {}
 
+    def _opening(self, width: float, carried: np.ndarray | None) -> float:
+        """Where the fingers are when commanded to `width`: a hand closing on `carried` (its points
+        in the tool frame) stops on the outermost of its points between the open pads (a mug
+        held across its body keeps them 6 cm apart; modelled shut, a carry brushed a rack)."""
+        if carried is None or not len(carried):
+            return width
+        x, y, z = np.abs(carried).T
+        between = y[(x < FINGER_PAD_HALF_M[0]) & (z < FINGER_PAD_HALF_M[1]) & (y < self.cfg.open_width / 2)]
+        return max(width, 2.0 * float(between.max())) if len(between) else width
+
     def plan(self, req: PlanRequest) -> PlanReply:
         start_t = time.perf_counter()
         if not req.waypoints:
@@ -96,7 +108,7 @@ class PlannerCore:
             if req.linear and req.linear[k]:
                 segment = self._linear(obstacles, q, pose.matrix, k)
             else:
-                scene = free.with_fingers(width)
+                scene = free.with_fingers(self._opening(width, req.carried))
                 goal = self.robot.ik(pose.matrix, [q], rng=rng, random_seeds=GOAL_IK_SEEDS, accept=scene.valid)
                 if goal is None:
                     reachable = self.robot.ik(pose.matrix, [q], rng=rng) is not None

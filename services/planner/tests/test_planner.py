@@ -224,3 +224,14 @@ def test_free_motions_keep_clear_of_the_target_and_straight_ones_reach_it(core):
         core.plan(PlanRequest(HOME, [grasp], target=target))
     plan = core.plan(PlanRequest(HOME, [above, grasp], linear=[False, True], target=target))
     np.testing.assert_allclose(core.robot.fk(plan.trajectory.positions[-1]), grasp.matrix, atol=2e-3)
+
+
+def test_a_hand_closed_on_a_held_object_is_modelled_open_by_it(core):
+    """Commanded shut, the fingers stop on the held object's outermost points between the open
+    pads (a mug held across its body), not on points outside them (the far wall of a mug
+    held by its rim)."""
+    across_body = np.array([[0.0, -0.03, 0.0], [0.0, 0.03, 0.005], [0.0, 0.07, 0.0], [0.05, 0.0, 0.0]])
+    assert core._opening(0.0, across_body) == pytest.approx(0.06)
+    assert core._opening(0.0, None) == 0.0
+    assert core._opening(0.0, np.array([[0.05, 0.0, 0.0]])) == 0.0
+    assert core._opening(0.08, across_body) == 0.08

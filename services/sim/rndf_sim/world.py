@@ -140,6 +140,13 @@ def stands(obj: ObjectInstance, contact_m: float = 0.002) -> bool:
     return bool(np.all(hull.equations[:, :2] @ com[:2] + hull.equations[:, 2] <= 0))
 
 
+def _held(touching: list) -> set[int]:
+    """The bodies among a robot's contact points that both fingers touch: what the hand holds (a
+    body one finger brushes, a rack on a carry, is something it ran into)."""
+    left, right = ({c[2] for c in touching if c[3] == finger} for finger in FINGER_JOINTS)
+    return left & right
+
+
 class World:
     def __init__(self, with_robot: bool = True, cameras: list[Camera] | None = None) -> None:
         self.client = pb.connect(pb.DIRECT)
@@ -350,7 +357,7 @@ class World:
         force = np.zeros(3)
         touching = pb.getContactPoints(bodyA=self.robot, physicsClientId=self.client)
         hand = [c for c in touching if c[3] in HAND_LINKS]
-        held = {c[2] for c in hand if c[3] in FINGER_JOINTS}
+        held = _held(touching)
         # c[7]: the contact normal on body B, pointing to body A; c[9]: the normal force
         for c in hand:
             if c[2] not in held:
@@ -367,7 +374,7 @@ class World:
         "B (held)-panda_link6"): why a motion was blocked."""
         names = {body: role for role, body in self.objects.items()} | {self.table: "table", self.plane: "ground"}
         touching = pb.getContactPoints(bodyA=self.robot, physicsClientId=self.client)
-        held = {c[2] for c in touching if c[3] in FINGER_JOINTS}
+        held = _held(touching)
         found = set()
         for c in touching:
             if c[2] == self.robot:

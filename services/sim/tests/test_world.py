@@ -212,3 +212,15 @@ def test_a_wrist_folded_onto_the_forearm_is_named_as_such():
         assert "panda_hand-panda_link5" in world.contacts(), world.contacts()
     finally:
         world.close()
+
+
+def test_only_what_both_fingers_touch_is_held():
+    """A body one finger brushes (a rack on a carry) is something the hand ran into, not
+    something it holds: its push counts on the wrist, and a blocked motion names that finger."""
+    from rndf_sim.world import _held
+
+    # pybullet contact points: [2] the other body, [3] the robot's link (9, 10: the fingers)
+    mug, rack = 5, 6
+    touching = [(0, 0, mug, 9), (0, 0, mug, 10), (0, 0, rack, 10), (0, 0, rack, 8)]
+    assert _held(touching) == {mug}
+    assert _held([(0, 0, rack, 10)]) == set()
