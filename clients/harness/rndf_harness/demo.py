@@ -61,6 +61,15 @@ class Blocked(Exception):
     with its stage, not an error of rndf's."""
 
 
+class Dropped(Exception):
+    """B no longer in the hand: an outcome of the episode (the grasp slipped), not an error."""
+
+
+# a hand closed this far or further holds nothing: the thinnest walls grasped (a bowl's rim,
+# 3 mm) keep the fingers 3 mm or more apart; a dropped mug let them shut to 1 mm
+EMPTY_HAND_M = 0.0015
+
+
 @dataclass
 class Episode:
     task: str
@@ -472,6 +481,9 @@ def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, time
     G, T_B = plan.G, plan.T_B
     hand = _pre_place(T_B @ G, plan.approach).matrix  # where the carry left the hand
     at_pre_place = ep.run("carry", lambda: _execute(session, plan.carry, timeout))
+    state = call(session, keys.verb("sim", "robot_state"), RobotStateRequest(), RobotStateReply, timeout)
+    if state.gripper_width < EMPTY_HAND_M:
+        raise Dropped(f"dropped on the lift or the carry (the fingers closed to {state.gripper_width * 1e3:.1f} mm)")
     expected = hand @ np.linalg.inv(G)  # B's motion, had it moved with the hand
     frames = call(session, keys.verb("sim", "capture"), CaptureRequest(cameras=4), CaptureReply, timeout)
     try:
@@ -575,6 +587,9 @@ def run_episode(
         ep.reason = verdict.reason
     except Blocked as exc:
         ep.reason = f"{ep.stages[-1]['stage']} blocked: {exc}"
+        ep.success = False
+    except Dropped as exc:
+        ep.reason = str(exc)
         ep.success = False
     except RndfError as exc:
         ep.reason = str(exc)

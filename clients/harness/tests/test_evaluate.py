@@ -294,17 +294,19 @@ def _held_bowl():
     return G, T_B, demo._offset(T_B @ G, np.array([0.0, 0.0, demo.APPROACH_M])).matrix
 
 
-def _final_place(monkeypatch, located):
+def _final_place(monkeypatch, located, finger_width=0.02):
     """carry_and_place against scripted services, perception/locate answering `located` (B's
-    motion, or None: not seen) -> (the place trajectory executed last, the plan requests made
-    after the pick, the episode)."""
+    motion, or None: not seen), the hand held `finger_width` open after the carry -> (the place
+    trajectory executed last, the plan requests made after the pick, the episode)."""
     import rndf_harness.demo as demo
     from rndf_protocol import NotFound
-    from rndf_protocol.messages import CaptureReply, ExecuteReply, LocateReply, PlanReply, Trajectory
+    from rndf_protocol.messages import CaptureReply, ExecuteReply, LocateReply, PlanReply, RobotStateReply, Trajectory
 
     plans, executed = [], []
 
     def scripted(session, key, request, reply_type, timeout):
+        if key.endswith("robot_state"):
+            return RobotStateReply(np.zeros(7), finger_width)
         if key.endswith("locate"):
             if located is None:
                 raise NotFound("no object near where it was expected")
@@ -348,6 +350,15 @@ def test_the_place_follows_where_the_held_object_is_seen(monkeypatch):
     for located in (with_hand, None):  # where it was grasped, or not seen
         executed, plans, ep = _final_place(monkeypatch, located)
         assert plans == [] and executed.times[0] == 4.0 and not ep.in_hand.get("corrected")
+
+
+def test_a_hand_that_closed_on_nothing_ends_the_episode_as_a_drop(monkeypatch):
+    """After the carry the fingers have shut (B slipped out on the way): the episode's outcome
+    is the drop, and nothing is placed."""
+    import rndf_harness.demo as demo
+
+    with pytest.raises(demo.Dropped, match="dropped on the lift or the carry"):
+        _final_place(monkeypatch, None, finger_width=0.001)
 
 
 def test_a_demo_summary_counts_each_stage_and_names_the_missed_scenes():
