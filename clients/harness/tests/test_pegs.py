@@ -112,7 +112,7 @@ def test_a_hang_is_threaded_again_with_the_mug_as_seen_in_the_hand(monkeypatch):
     shift that small): the place moves the hand back across by what B's points, as seen at the
     pre-place, need to thread the peg."""
     import rndf_harness.demo as demo
-    from rndf_protocol.messages import CaptureReply, ExecuteReply, LocateReply, PlanReply, Trajectory
+    from rndf_protocol.messages import CaptureReply, ExecuteReply, LocateReply, PlanReply, RobotStateReply, Trajectory
 
     u, v = _across(_rise())
     slid = 0.004 * u - 0.005 * v
@@ -121,6 +121,8 @@ def test_a_hang_is_threaded_again_with_the_mug_as_seen_in_the_hand(monkeypatch):
     plans = []
 
     def scripted(session, key, request, reply_type, timeout):
+        if key.endswith("robot_state"):
+            return RobotStateReply(np.zeros(7), 0.006)  # closed on the rim
         if key.endswith("locate"):
             return LocateReply(Pose(hand), 0.95, 0.001, seen_cloud.astype(np.float32))  # where it should be
         if key.endswith("capture"):

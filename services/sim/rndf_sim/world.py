@@ -140,11 +140,13 @@ def stands(obj: ObjectInstance, contact_m: float = 0.002) -> bool:
     return bool(np.all(hull.equations[:, :2] @ com[:2] + hull.equations[:, 2] <= 0))
 
 
-def _held(touching: list) -> set[int]:
-    """The bodies among a robot's contact points that both fingers touch: what the hand holds (a
-    body one finger brushes, a rack on a carry, is something it ran into)."""
-    left, right = ({c[2] for c in touching if c[3] == finger} for finger in FINGER_JOINTS)
-    return left & right
+def _held(touching: list, movable) -> set[int]:
+    """The bodies among a robot's contact points that both fingers touch and that can move
+    (`movable(body)`): what the hand holds. A body one finger brushes (a rack on a carry) is
+    something the hand ran into, and so is a fixed one both press on (the table), or the other
+    finger."""
+    left, right = ({c[2] for c in touching if c[3] == finger and c[2] != c[1]} for finger in FINGER_JOINTS)
+    return {body for body in left & right if movable(body)}
 
 
 class World:
@@ -357,10 +359,10 @@ class World:
         force = np.zeros(3)
         touching = pb.getContactPoints(bodyA=self.robot, physicsClientId=self.client)
         hand = [c for c in touching if c[3] in HAND_LINKS]
-        held = _held(touching)
+        held = _held(touching, self._movable)
         # c[7]: the contact normal on body B, pointing to body A; c[9]: the normal force
         for c in hand:
-            if c[2] not in held:
+            if c[2] not in held and c[2] != self.robot:  # not the fingers pressed on each other
                 force += c[9] * np.asarray(c[7])
         for body in held:
             for c in pb.getContactPoints(bodyA=body, physicsClientId=self.client):
@@ -374,7 +376,7 @@ class World:
         "B (held)-panda_link6"): why a motion was blocked."""
         names = {body: role for role, body in self.objects.items()} | {self.table: "table", self.plane: "ground"}
         touching = pb.getContactPoints(bodyA=self.robot, physicsClientId=self.client)
-        held = _held(touching)
+        held = _held(touching, self._movable)
         found = set()
         for c in touching:
             if c[2] == self.robot:
@@ -391,6 +393,9 @@ class World:
                 elif c[4] not in HAND_LINKS:  # the held object pressed against the arm itself
                     found.add(f"{names.get(body, body)} (held)-{self._link_name(c[4])}")
         return sorted(found)
+
+    def _movable(self, body: int) -> bool:
+        return pb.getDynamicsInfo(body, -1, physicsClientId=self.client)[0] > 0
 
     def _link_name(self, link: int) -> str:
         return pb.getJointInfo(self.robot, link, physicsClientId=self.client)[12].decode() if link >= 0 else "panda_base"

@@ -219,8 +219,9 @@ def test_only_what_both_fingers_touch_is_held():
     something it holds: its push counts on the wrist, and a blocked motion names that finger."""
     from rndf_sim.world import _held
 
-    # pybullet contact points: [2] the other body, [3] the robot's link (9, 10: the fingers)
-    mug, rack = 5, 6
-    touching = [(0, 0, mug, 9), (0, 0, mug, 10), (0, 0, rack, 10), (0, 0, rack, 8)]
-    assert _held(touching) == {mug}
-    assert _held([(0, 0, rack, 10)]) == set()
+    # pybullet contact points: [1] the robot, [2] the other body, [3] the robot's link (9, 10: the fingers)
+    robot, mug, rack, table = 1, 5, 6, 7
+    touching = [(0, robot, mug, 9), (0, robot, mug, 10), (0, robot, rack, 10), (0, robot, rack, 8)]
+    touching += [(0, robot, robot, 9), (0, robot, robot, 10), (0, robot, table, 9), (0, robot, table, 10)]
+    assert _held(touching, lambda body: body != table) == {mug}
+    assert _held([(0, robot, rack, 10)], lambda body: True) == set()
