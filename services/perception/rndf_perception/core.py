@@ -51,10 +51,17 @@ class PerceptionCore:
             pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[near_table]))
             # open3d's RANSAC samples from one process-wide generator: seeded for each fit (and one
             # fit at a time), the same frames give the same plane, so a seed gives the same
-            # episode (unseeded, a rack's cloud came out a point apart and the episode diverged)
+            # episode (unseeded, a rack's cloud came out a point apart and the episode diverged);
+            # on one thread, or its threads draw from it in whatever order the machine's load
+            # schedules them (the same frames segmented four times differed once in a loaded run)
             with _RANSAC:
-                o3d.utility.random.seed(0)
-                (a, b, c, d), _ = pcd.segment_plane(self.cfg.plane_distance, 3, 200)
+                threads = o3d.utility.get_max_threads()
+                o3d.utility.set_max_threads(1)
+                try:
+                    o3d.utility.random.seed(0)
+                    (a, b, c, d), _ = pcd.segment_plane(self.cfg.plane_distance, 3, 200)
+                finally:
+                    o3d.utility.set_max_threads(threads)
             normal = np.array([a, b, c])
             if abs(normal[2]) > 0.9:  # horizontal: the table, not the side of a box
                 dist = (points @ normal + d) / np.linalg.norm(normal)
