@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 
 from rndf_planner.config import PlannerConfig
-from rndf_planner.kinematics import Panda
+from rndf_planner.kinematics import FINGER_PAD_HALF_M, Panda
 from rndf_planner.planning import Scene, plan_path, time_path
 from rndf_protocol.errors import InvalidArgument, NotFound, Unavailable
 from rndf_protocol.messages import ExecuteReply, ExecuteRequest, PlanReply, PlanRequest, Trajectory
@@ -24,8 +24,6 @@ GOAL_IK_SEEDS = 16
 # a measured start may lie this far past a limit (a joint pushed there under load: one demo
 # episode's state after the carry was refused); it is planned from the nearest one within them
 START_LIMIT_SLACK_RAD = 0.02
-# a finger pad's half extents across the closing line and along the approach, about the TCP
-FINGER_PAD_HALF_M = (0.011, 0.02)
 
 
 def _interpolate_pose(a: np.ndarray, b: np.ndarray, s: float) -> np.ndarray:

@@ -42,6 +42,7 @@ SPHERES = [
 FINGERTIP_Z_M = 0.093
 FINGERTIP_RADIUS_M = 0.02
 FINGER_THICKNESS_M = 0.008  # from the pad to the finger's middle
+FINGER_PAD_HALF_M = (0.011, 0.02)  # a pad's half extents across the closing line and along the approach, about the TCP
 
 
 MESHES = Path(__file__).with_name("robot") / "meshes"

@@ -61,7 +61,6 @@ class Scene:
         margin: float = 0.01,
         level: np.ndarray | None = None,
         max_tilt_deg: float = 180.0,
-        finger_width: float | None = None,
     ) -> None:
         """`carried`: the held object's points, in the tool frame. A motion holding it is checked
         for them continuously, not only at the arm's checks: a mug on a 0.05 rad step moves up to
@@ -74,7 +73,7 @@ class Scene:
         self.margin = margin
         self.level = level  # (3,) unit axis in the tool frame that must point up, or None
         self.min_level_cos = float(np.cos(np.radians(max_tilt_deg)))
-        self.finger_width = finger_width  # the gripper's opening on this motion: its fingertips are checked too; None: not
+        self.finger_width: float | None = None  # the gripper's opening on this motion, its fingertips checked too (`with_fingers`)
 
     def with_fingers(self, width: float) -> Scene:
         """This scene checking the fingertips too, at the opening `width` (m)."""
