@@ -354,9 +354,9 @@ class GraspRequest:
 
 @dataclass
 class Grasp:
-    pose: Pose
-    width: float
-    score: float
+    pose: Pose  # the tool-centre frame between the fingertips: z approach, y closing
+    width: float  # the opening the hand comes in with (m): the contacts' span and a clearance each side, checked clear on the way in
+    score: float  # higher is better
 
 
 @dataclass

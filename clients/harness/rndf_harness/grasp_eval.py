@@ -33,8 +33,8 @@ def grasp_trials(categories: list[str], trials: int, seed: int = 0) -> dict:
             T0 = world.place_upright("B", obj, rng, xy=np.array([0.5, -0.15]) + rng.uniform(-0.05, 0.05, 2))
             cloud = world.object_cloud("B", world.capture(4))
             try:
-                G = grasp.propose(GraspRequest(cloud, count=3)).grasps[0].pose.matrix
-                plan = planner.plan(pick_request(world.joint_state()[0], G))
+                best = grasp.propose(GraspRequest(cloud, count=3)).grasps[0]
+                plan = planner.plan(pick_request(world.joint_state()[0], best))
             except RndfError as exc:
                 results[category].append(False)
                 reasons.append(f"{category}: {exc.message}")

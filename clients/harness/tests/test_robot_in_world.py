@@ -31,11 +31,11 @@ def test_a_grasped_bottle_stays_where_the_hand_closed_on_it(world):
     world.clear()
     world.reset_robot(HOME, 0.08)
     T0 = world.place_upright("B", make_object("bottle", 1004), np.random.default_rng(0), xy=np.array([0.5, -0.15]))
-    G = GraspCore().propose(GraspRequest(world.object_cloud("B", world.capture(4)), count=3)).grasps[0].pose.matrix
-    pick = PlannerCore().plan(pick_request(world.joint_state()[0], G)).trajectory
+    grasp = GraspCore().propose(GraspRequest(world.object_cloud("B", world.capture(4)), count=3)).grasps[0]
+    pick = PlannerCore().plan(pick_request(world.joint_state()[0], grasp)).trajectory
     world.follow(pick.times, pick.positions, pick.gripper)
     assert world.pose("B")[2, 3] - T0[2, 3] > 0.1, "the bottle was not lifted"
-    planned = np.linalg.inv(G) @ T0  # the bottle in the hand, had it not moved on closing
+    planned = np.linalg.inv(grasp.pose.matrix) @ T0  # the bottle in the hand, had it not moved on closing
     held = np.linalg.inv(world.tcp_pose()) @ world.pose("B")
     assert abs(held[1, 3] - planned[1, 3]) < 0.005, f"moved {1000 * (held[1, 3] - planned[1, 3]):.0f} mm along the closing axis"
 
@@ -73,3 +73,45 @@ def test_a_guarded_motion_stops_at_a_contact(world):
     world.reset_robot(HOME, 0.08)
     with pytest.raises(InvalidArgument, match="stop_force_n"):
         core.follow(ExecuteRequest(trajectory, stop_force_n=-1.0))
+
+
+def test_the_planner_refuses_every_point_the_simulated_arm_touches(world):
+    """Random arm configurations clear of the table, and points scattered about the links: each
+    one the simulator finds touching the arm (the fingers aside: they are modelled at their
+    opening) the planner's arm model refuses at its margin, and it refuses some free ones near
+    the arm too (spheres fitted by hand missed 402 of 1481 such points)."""
+    import pybullet as pb
+
+    from rndf_planner.core import PlannerCore
+    from rndf_planner.planning import Scene
+    from rndf_sim.world import TABLE_HEIGHT
+
+    world.clear()
+    planner = PlannerCore()
+    robot = planner.robot
+    client = world.client
+    probe = pb.createMultiBody(
+        0, pb.createCollisionShape(pb.GEOM_SPHERE, radius=0.001, physicsClientId=client), -1, [5, 5, 5], physicsClientId=client
+    )
+    rng = np.random.default_rng(0)
+    touching = refused = missed = 0
+    checked = 0
+    while checked < 40:
+        q = np.clip(np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785]) + rng.normal(0, 0.6, 7), robot.lower, robot.upper)
+        if not Scene(robot, np.zeros((0, 3)), TABLE_HEIGHT).valid(q):
+            continue
+        checked += 1
+        world.reset_robot(q, 0.08)
+        poses = robot.links(q)
+        for _ in range(20):
+            point = poses[rng.integers(2, len(poses))][:3, 3] + rng.normal(0, 0.07, 3)
+            pb.resetBasePositionAndOrientation(probe, point.tolist(), [0, 0, 0, 1], physicsClientId=client)
+            touches = any(c[3] not in (9, 10) for c in pb.getClosestPoints(world.robot, probe, 0.0, physicsClientId=client))
+            valid = Scene(robot, point[None], TABLE_HEIGHT).valid(q)  # at its default margin
+            touching += touches
+            refused += not valid
+            missed += touches and valid
+    pb.removeBody(probe, physicsClientId=client)
+    world.reset_robot(HOME, 0.08)
+    assert touching > 100 and missed == 0, (touching, missed)
+    assert refused > touching, "no free point near the arm refused: the margin is not applied"

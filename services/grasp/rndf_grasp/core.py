@@ -5,11 +5,14 @@ direction, y the closing direction, the origin midway between the contacts. Cand
 pairs whose joining line lies inside both contacts' friction cones; each is given the approach
 closest to straight down that is perpendicular to the closing line, and that approach turned
 about the closing line by a few tilts (so a grasp exists for a place that needs the hand to
-come from the side, e.g. hanging a mug by its handle); each is rejected if the
-fingers or the palm would hit the object's other points, the obstacles (A) or the table, or if
-the arm cannot reach it, or (given the places B is bound for) if the hand would hit the
-obstacles at every one of them (unless that leaves none). Survivors are ranked by antipodality, nearness to the centroid (less
-torque when lifting) and how vertical the approach is.
+come from the side, e.g. hanging a mug by its handle). Each is rejected if the fingers or the
+palm would hit the object's other points, the obstacles (A) or the table, or if the arm cannot
+reach it, or (given the places B is bound for) if the hand would hit the obstacles at every one
+of them (unless that leaves none). The hand is checked open to the grasp's width (the contacts'
+span and a clearance each side: what it opens to for its way in) over the whole straight
+approach, not only where it closes. Survivors are ranked by antipodality, nearness to the
+centroid, how vertical the approach is, and the lever gravity has on B about the grasp on the
+lift and at the first place the hand clears there (`GraspCore._lever`).
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 
-from rndf_grasp.config import GraspConfig
+from rndf_grasp.config import MAX_OPENING_M, GraspConfig
 from rndf_protocol.errors import InvalidArgument, NotFound
 from rndf_protocol.messages import Grasp, GraspReply, GraspRequest, Pose, transform_points
 
@@ -74,12 +77,31 @@ class GraspCore:
         T[:3, 3] = (p1 + p2) / 2
         return T
 
-    def _hand_boxes(self, width: float) -> tuple[np.ndarray, np.ndarray]:
-        """The fingers (open to `width`) and the palm as boxes: centres and half extents (3, 3)."""
+    def _hand_boxes(self, width: float, swept_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """The fingers (open to `width`) and the palm as boxes: centres and half extents (3, 3);
+        with `swept_m`, each box stretched back along the approach by that much (the volume the
+        hand sweeps on its straight way in)."""
         half = width / 2 + FINGER_HALF[1]
         fingers = [[0.0, s * half, -FINGER_HALF[2] + self.cfg.finger_depth * 0.5] for s in (-1, 1)]
         palm = [0.0, 0.0, -self.cfg.finger_depth - PALM_HALF[2]]
-        return np.array([*fingers, palm]), np.array([FINGER_HALF, FINGER_HALF, PALM_HALF])
+        centres, halves = np.array([*fingers, palm]), np.array([FINGER_HALF, FINGER_HALF, PALM_HALF])
+        centres[:, 2] -= swept_m / 2
+        halves[:, 2] += swept_m / 2
+        return centres, halves
+
+    @staticmethod
+    def _lever(centre: np.ndarray, T: np.ndarray, place: np.ndarray | None) -> float:
+        """How far (m) gravity's line through B's centre passes from the grasp at `T`, on the lift
+        (B as it stands) or, worse, at `place` (B moved there with the hand): the arm of the
+        torque that turns B in the fingers. Held by its rim, a mug turned to hang has its whole
+        weight 5-6 cm from the fingers and turned 10-36 deg in them on the carry; held across
+        its body it moved under 1.5 mm."""
+        down = np.array([0.0, 0.0, -1.0])
+        arm = centre - T[:3, 3]
+        lift = np.linalg.norm(np.cross(arm, down))
+        if place is None:
+            return float(lift)
+        return float(max(lift, np.linalg.norm(np.cross(arm, place[:3, :3].T @ down))))
 
     def _below_table(self, frames: np.ndarray) -> np.ndarray:
         """(F,) whether the fingertips at each hand frame (F, 4, 4) would reach into the table."""
@@ -138,19 +160,24 @@ class GraspCore:
             frames = np.stack([self._frame(pts[i[k]], pts[j[k]], tilt) for tilt in self.cfg.approach_tilts_deg])
             if np.linalg.norm(frames[0, :3, 3] - base) > self.cfg.reach_m:  # one origin for every approach
                 continue
-            w = float(width[k]) + 0.01
-            boxes = self._hand_boxes(w)
+            opening = min(float(width[k]) + 2 * self.cfg.clearance_m, MAX_OPENING_M)
+            boxes = self._hand_boxes(opening)
+            way_in = self._hand_boxes(opening, self.cfg.approach_m)
             others = np.delete(pts, [i[k], j[k]], axis=0)
-            frames = frames[~(self._below_table(frames) | _hand_hits(others, frames, *boxes) | _hand_hits(obstacles, frames, *boxes))]
-            clear_at_a_place = np.zeros(len(frames), bool)
-            for P, seen in zip(places, place_obstacles, strict=True):
-                if clear_at_a_place.all():
+            frames = frames[~(self._below_table(frames) | _hand_hits(others, frames, *way_in) | _hand_hits(obstacles, frames, *way_in))]
+            # the first place (in the caller's order of preference) each approach clears there
+            place_of = np.full(len(frames), -1)
+            for n, (P, seen) in enumerate(zip(places, place_obstacles, strict=True)):
+                open_ = place_of < 0
+                if not open_.any():
                     break
-                clear_at_a_place |= ~(self._below_table(P @ frames) | _hand_hits(seen, frames, *boxes))
-            for T, clear in zip(frames, clear_at_a_place, strict=True):
-                score = 0.5 * (a1[k] + a2[k]) - 5.0 * np.linalg.norm(T[:3, 3] - centre) + 0.3 * -T[2, 2]
-                grasp = (float(score), Grasp(Pose(T), min(w, self.cfg.max_width + 0.005), float(score)))
-                (grasps if clear or not places else blocked_at_place).append(grasp)
+                clear = ~(self._below_table(P @ frames[open_]) | _hand_hits(seen, frames[open_], *boxes))
+                place_of[np.flatnonzero(open_)[clear]] = n
+            for T, n in zip(frames, place_of, strict=True):
+                lever = self._lever(centre, T, places[n] if n >= 0 else None)
+                score = 0.5 * (a1[k] + a2[k]) - 5.0 * np.linalg.norm(T[:3, 3] - centre) + 0.3 * -T[2, 2] - self.cfg.lever_weight * lever
+                grasp = (float(score), Grasp(Pose(T), opening, float(score)))
+                (grasps if n >= 0 or not places else blocked_at_place).append(grasp)
         # the hand boxes are coarser than the planner's arm model: with no grasp clear at any
         # place, let the planner judge the others rather than propose nothing
         grasps = grasps or blocked_at_place

@@ -6,9 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from rndf_grasp.config import GraspConfig
 from rndf_grasp.core import GraspCore, _hand_hits
 from rndf_protocol import InvalidArgument, NotFound
-from rndf_protocol.messages import GraspRequest
+from rndf_protocol.messages import GraspRequest, Pose
 
 
 def _cylinder(radius: float = 0.03, height: float = 0.12, n: int = 3000) -> np.ndarray:
@@ -32,6 +33,37 @@ def test_grasps_on_a_cylinder_close_across_it_within_reach():
         # the fingers close along the tool's y, level, across the cylinder's diameter, opened wider than it
         assert abs(T[2, 1]) < 0.2 and np.linalg.norm(T[:2, 3] - [0.5, 0.0]) < 0.01
         assert 0.06 <= g.width <= 0.08
+
+
+def test_the_hand_is_clear_of_obstacles_all_along_its_way_in():
+    """A shelf 5 cm over the cylinder's top: the fingers close below it from straight above, but
+    the open hand would have to come down through it; only approaches from the side are left."""
+    cloud = _cylinder()
+    xy = np.random.default_rng(1).uniform(-0.06, 0.06, (2000, 2))
+    shelf = np.column_stack([xy + [0.5, 0.0], np.full(len(xy), 0.625 + 0.12 + 0.05)])
+    core = GraspCore()
+    assert GraspCore(GraspConfig(approach_m=0.0)).propose(GraspRequest(cloud, shelf, count=5)).grasps[0].pose.matrix[2, 2] < -0.9
+    for g in core.propose(GraspRequest(cloud, shelf, count=5)).grasps:
+        assert g.pose.matrix[2, 2] > -0.8, "a grasp from above, through the shelf"
+
+
+def test_gravity_s_lever_about_the_grasp_is_taken_where_b_is_put():
+    """A grasp 5 cm above B's centre: no lever on the lift (the weight hangs below the hand), its
+    whole height once B is laid on its side; and laid so, the best grasps are the ones at the
+    height of its centre."""
+    centre = np.array([0.5, 0.0, 0.685])
+    T = np.eye(4)
+    T[:3, 3] = centre + [0.0, 0.0, 0.05]
+    on_its_side = np.eye(4)
+    on_its_side[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
+    assert GraspCore._lever(centre, T, None) == pytest.approx(0.0)
+    assert GraspCore._lever(centre, T, on_its_side) == pytest.approx(0.05)
+    cloud = _cylinder()
+    laid = np.eye(4)
+    laid[:3, :3] = on_its_side[:3, :3]
+    laid[:3, 3] = cloud.mean(0) - laid[:3, :3] @ cloud.mean(0) + [0.0, 0.0, 0.2]
+    best = GraspCore().propose(GraspRequest(cloud, count=3, places=[Pose(laid)])).grasps
+    assert all(abs(g.pose.matrix[2, 3] - cloud.mean(0)[2]) < 0.015 for g in best), [g.pose.matrix[2, 3] for g in best]
 
 
 def _in_box(points: np.ndarray, T: np.ndarray, centre: np.ndarray, half: np.ndarray) -> bool:

@@ -1,6 +1,6 @@
 """The Panda's kinematics with pinocchio: forward kinematics of the tool-centre frame, damped
-least-squares IK from several seeds within joint limits, a sphere model for collision checks
-against point clouds, and the one self-collision the arm can reach: the hand folded onto its
+least-squares IK from several seeds within joint limits, the links' convex collision hulls (and
+two fingertip spheres) for collision checks against point clouds, and the one self-collision the arm can reach: the hand folded onto its
 forearm.
 
 The model is the URDF shipped beside this file (pybullet_data's Panda, Apache-2.0), fingers
@@ -11,30 +11,25 @@ locked open, with the collision meshes of the forearm, the hand and the fingers
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import coal
 import numpy as np
 import pinocchio as pin
+from scipy.spatial import ConvexHull
 
 from rndf_protocol.messages import transform_points
 
 URDF = Path(__file__).with_name("robot") / "panda.urdf"
 TCP_FRAME = "panda_grasptarget"  # z: approach, y: finger closing axis, between the fingertips
 HOME = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
-# (frame, offset in that frame, radius): spheres that cover the links a point cloud can touch
-SPHERES = [
-    ("panda_link2", (0.0, 0.0, 0.0), 0.08),
-    ("panda_link3", (0.0, 0.0, -0.08), 0.07),
-    ("panda_link4", (0.0, 0.0, 0.0), 0.07),
-    ("panda_link5", (0.0, 0.05, -0.15), 0.06),
-    ("panda_link5", (0.0, 0.0, -0.05), 0.06),
-    ("panda_link6", (0.0, 0.0, 0.0), 0.06),
-    ("panda_link7", (0.0, 0.0, 0.05), 0.05),
-    ("panda_hand", (0.0, 0.05, 0.03), 0.035),
-    ("panda_hand", (0.0, -0.05, 0.03), 0.035),
-    ("panda_hand", (0.0, 0.0, 0.03), 0.035),
-]
+# the links a point cloud or the table can touch, each by its collision mesh's convex hull (as
+# the simulator collides it, in the link's frame): spheres fitted by hand left 26-69 % of these
+# links' surfaces over a centimetre outside them (up to 10 cm on the forearm), and a demo's way
+# in drove link 6 into the table, its carry the hand's corner into the rack
+HULL_LINKS = ("panda_link2", "panda_link3", "panda_link4", "panda_link5", "panda_link6", "panda_link7", "panda_hand")
+NEAR_BASE = 2  # the first links sit by the base, above the table whatever the joints do
 # the fingertips, one sphere each, at the opening the gripper has on a motion (the TCP is at z
 # 0.105 in the hand's frame): unmodelled, they brushed a rack on a carry, and open, the mug about
 # to be grasped on the way to it; left out along a straight final approach, which ends beside
@@ -57,6 +52,27 @@ FOLDED_BELOW_RAD = 1.0  # joint 6 above this keeps the hand off the forearm what
 HAND_PARTS = (("panda_hand", "hand.obj", 0.0), ("panda_leftfinger", "finger.obj", 0.0), ("panda_rightfinger", "finger.obj", np.pi))
 
 
+@dataclass(frozen=True)
+class Hull:
+    """A link's convex collision shape in its frame: the points x inside have
+    normals @ x <= offsets; a ball of `radius` about `centre` holds it."""
+
+    frame: int
+    vertices: np.ndarray  # (V, 3)
+    normals: np.ndarray  # (F, 3) outward unit normals of its facets
+    offsets: np.ndarray  # (F,)
+    centre: np.ndarray  # (3,)
+    radius: float
+
+
+def _hull(frame: int, mesh: str) -> Hull:
+    vertices = np.array([line.split()[1:4] for line in (MESHES / mesh).read_text().splitlines() if line.startswith("v ")], float)
+    hull = ConvexHull(vertices)
+    corners = vertices[hull.vertices]
+    centre = (corners.min(0) + corners.max(0)) / 2
+    return Hull(frame, corners, hull.equations[:, :3], -hull.equations[:, 3], centre, float(np.linalg.norm(corners - centre, axis=1).max()))
+
+
 def _convex(mesh: str) -> coal.ConvexBase:
     bvh = coal.MeshLoader().load(str(MESHES / mesh))
     bvh.buildConvexHull(True, "Qt")
@@ -76,7 +92,9 @@ class Panda:
         self.upper = self.model.upperPositionLimit.copy()
         self.velocity_limit = self.model.velocityLimit.copy()
         self.T_world_base = np.eye(4) if T_world_base is None else np.asarray(T_world_base, float)
-        self._sphere_frames = [(self.model.getFrameId(f), np.asarray(o), r) for f, o, r in SPHERES]
+        self.hulls = [_hull(self.model.getFrameId(link), link.removeprefix("panda_") + ".obj") for link in HULL_LINKS]
+        self.hull_centres = np.array([h.centre for h in self.hulls])
+        self.hull_radii = np.array([h.radius for h in self.hulls])
         self._hand_frame = self.model.getFrameId("panda_hand")
         self._forearm = (self.model.getFrameId("panda_link5"), _convex("link5.obj"))
         self._hand = [
@@ -88,19 +106,28 @@ class Panda:
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
         return self.T_world_base @ self.data.oMf[self.tcp].homogeneous
 
-    def spheres(self, q: np.ndarray, finger_width: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(K, 3) world centres and (K,) radii of the collision spheres at q; with `finger_width`
-        (the gripper's opening, m), the two fingertips' last."""
+    def links(self, q: np.ndarray) -> np.ndarray:
+        """(K, 4, 4) world poses of the `hulls`' links at q, in their order."""
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
-        centres = [self.data.oMf[f].act(o) for f, o, _ in self._sphere_frames]
-        radii = [r for _, _, r in self._sphere_frames]
-        if finger_width is not None:
-            hand = self.data.oMf[self._hand_frame]
-            y = finger_width / 2 + FINGER_THICKNESS_M
-            centres += [hand.act(np.array([0.0, side * y, FINGERTIP_Z_M])) for side in (-1, 1)]
-            radii += [FINGERTIP_RADIUS_M] * 2
-        world = transform_points(self.T_world_base, np.asarray(centres))
-        return world, np.array(radii)
+        return self.T_world_base @ np.stack([self.data.oMf[h.frame].homogeneous for h in self.hulls])
+
+    def below(self, poses: np.ndarray, height: float) -> bool:
+        """Whether a hull past the first NEAR_BASE reaches below `height` at `poses` (`links`);
+        only those whose bounding ball reaches that low are looked at point by point."""
+        centres_z = np.einsum("kj,kj->k", poses[NEAR_BASE:, 2, :3], self.hull_centres[NEAR_BASE:]) + poses[NEAR_BASE:, 2, 3]
+        for k in np.flatnonzero(centres_z - self.hull_radii[NEAR_BASE:] < height):
+            T, hull = poses[NEAR_BASE + k], self.hulls[NEAR_BASE + k]
+            if (hull.vertices @ T[2, :3]).min() + T[2, 3] < height:
+                return True
+        return False
+
+    def fingertips(self, q: np.ndarray, finger_width: float) -> np.ndarray:
+        """(2, 3) world centres of the fingertip spheres (FINGERTIP_RADIUS_M) at the opening
+        `finger_width` (m)."""
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
+        hand = self.data.oMf[self._hand_frame]
+        y = finger_width / 2 + FINGER_THICKNESS_M
+        return transform_points(self.T_world_base, np.array([hand.act(np.array([0.0, side * y, FINGERTIP_Z_M])) for side in (-1, 1)]))
 
     def self_collides(self, q: np.ndarray) -> bool:
         """Whether the hand or a finger comes within SELF_CLEARANCE_M of the forearm at q."""

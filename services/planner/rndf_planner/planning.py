@@ -22,7 +22,7 @@ import toppra.algorithm as ta_algo
 import toppra.constraint as ta_constraint
 from scipy.spatial import cKDTree
 
-from rndf_planner.kinematics import Panda
+from rndf_planner.kinematics import FINGERTIP_RADIUS_M, Panda
 from rndf_protocol.errors import InvalidArgument
 from rndf_protocol.messages import transform_points
 
@@ -37,6 +37,8 @@ ACCELERATION_LIMIT = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
 # fraction of the space's ~15 rad extent: 1 % of it let a shortcut through a thin wall, and 0.05
 # rad let the arm graze one between two checks)
 FREE_CHECK_STEP_RAD = 0.025
+# the arm's links keep this far above the table (the fingertips may touch it: a grasp near it)
+TABLE_CLEARANCE_M = 0.003
 # a carried point keeps this far from every obstacle point, and this far above the table
 CARRIED_CLEARANCE_M = 0.005
 CARRIED_TABLE_CLEARANCE_M = 0.003
@@ -84,11 +86,24 @@ class Scene:
     def _arm_valid(self, q: np.ndarray) -> bool:
         if self.robot.self_collides(q):
             return False
-        centres, radii = self.robot.spheres(q, self.finger_width)
-        if np.any(centres[2:, 2] - radii[2:] < self.table_height):  # the lowest links sit near the base
+        poses = self.robot.links(q)
+        if self.robot.below(poses, self.table_height + TABLE_CLEARANCE_M):
             return False
-        if self.tree is not None and np.any(self.tree.query(centres)[0] < radii + self.margin):
-            return False
+        if self.tree is not None:
+            centres = np.einsum("kij,kj->ki", poses[:, :3, :3], self.robot.hull_centres) + poses[:, :3, 3]
+            near_hulls = self.tree.query_ball_point(centres, self.robot.hull_radii + self.margin)
+            for T, hull, near in zip(poses, self.robot.hulls, near_hulls, strict=True):
+                if near:
+                    local = (self.obstacles[near] - T[:3, 3]) @ T[:3, :3]  # into the link's frame
+                    # the largest facet distance: a lower bound of a point's distance to the hull
+                    if (local @ hull.normals.T - hull.offsets).max(axis=1).min() < self.margin:
+                        return False
+        if self.finger_width is not None:
+            tips = self.robot.fingertips(q, self.finger_width)
+            if np.any(tips[:, 2] - FINGERTIP_RADIUS_M < self.table_height):
+                return False
+            if self.tree is not None and np.any(self.tree.query(tips)[0] < FINGERTIP_RADIUS_M + self.margin):
+                return False
         return self.level is None or self.robot.fk(q)[2, :3] @ self.level >= self.min_level_cos
 
     def _carried_clearance(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -235,3 +235,19 @@ def test_a_hand_closed_on_a_held_object_is_modelled_open_by_it(core):
     assert core._opening(0.0, None) == 0.0
     assert core._opening(0.0, np.array([[0.05, 0.0, 0.0]])) == 0.0
     assert core._opening(0.08, across_body) == 0.08
+
+
+def test_the_arm_is_checked_by_its_links_collision_hulls(core):
+    """A point at the hand's end, 10 cm out along its closing axis (spheres fitted by hand
+    reached 8.5 cm, and 9.5 with the margin), blocks the arm; 2 cm farther out it does not. A
+    table raised to the lowest point of the links' hulls refuses the arm, one 1 cm below it not."""
+    robot = core.robot
+    q = robot.ik(_down(0.5, 0.1, 0.85).matrix, [HOME])
+    hand = robot.links(q)[-1]  # the hand's frame: y across it, z towards the fingers
+    by_the_end, beyond = ((hand @ [0.0, y, 0.03, 1.0])[:3] for y in (0.1, 0.12))
+    assert not Scene(robot, by_the_end[None], core.cfg.table_height).valid(q)
+    assert Scene(robot, beyond[None], core.cfg.table_height).valid(q)
+    poses = robot.links(q)
+    lowest = min((h.vertices @ T[2, :3]).min() + T[2, 3] for T, h in zip(poses, robot.hulls, strict=True))
+    assert Scene(robot, np.zeros((0, 3)), lowest - 0.01).valid(q)
+    assert not Scene(robot, np.zeros((0, 3)), lowest + 0.001).valid(q)
