@@ -28,6 +28,7 @@ from rndf_protocol.messages import (
     CaptureRequest,
     ExecuteReply,
     ExecuteRequest,
+    Grasp,
     GraspReply,
     GraspRequest,
     JudgeReply,
@@ -273,13 +274,20 @@ def by_place_approach(grasps: list, places: list[np.ndarray]) -> list[tuple[int,
     return sorted(pairs, key=lambda pair: _awkward(places[pair[0]] @ pair[1].pose.matrix))
 
 
-def pick_request(start: np.ndarray, G: np.ndarray, obstacles: np.ndarray | None = None, target: np.ndarray | None = None) -> PlanRequest:
-    """Above the grasp along its approach (clear of `target`, the object to grasp), straight in,
-    close, straight up by LIFT_M."""
+def pick_request(start: np.ndarray, grasp: Grasp, obstacles: np.ndarray | None = None, target: np.ndarray | None = None) -> PlanRequest:
+    """Above the grasp along its approach (clear of `target`, the object to grasp), straight in
+    with the hand open to the grasp's width (what the grasp service checked clear on the way
+    in), close, straight up by LIFT_M."""
+    G = grasp.pose.matrix
     pre_grasp = _offset(G, -G[:3, 2] * APPROACH_M)
     lifted = _offset(G, np.array([0.0, 0.0, LIFT_M]))
     return PlanRequest(
-        start, [pre_grasp, Pose(G), Pose(G), lifted], obstacles, [False, True, True, True], [0.08, 0.08, 0.0, 0.0], target=target
+        start,
+        [pre_grasp, Pose(G), Pose(G), lifted],
+        obstacles,
+        [False, True, True, True],
+        [grasp.width, grasp.width, 0.0, 0.0],
+        target=target,
     )
 
 
@@ -345,7 +353,7 @@ def plan_pick_and_place(
         carried = transform_points(np.linalg.inv(G), clouds["B"])  # in the hand's frame
         stage = "pick"
         try:
-            pick = call(session, keys.verb("planner", "plan"), pick_request(start, G, clouds["A"], clouds["B"]), PlanReply, timeout)
+            pick = call(session, keys.verb("planner", "plan"), pick_request(start, g, clouds["A"], clouds["B"]), PlanReply, timeout)
             stage = "place"
             carry_plan = carry_request(pick.trajectory.positions[-1], place, approach, carried, clouds["A"])
             carry = call(session, keys.verb("planner", "plan"), carry_plan, PlanReply, timeout)
@@ -423,9 +431,11 @@ def hang(
     approach: np.ndarray,
     A: np.ndarray,
     timeout: float,
+    look_again: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray] | None] | None = None,
 ) -> int:
     """B in the hand at the pre-place, hung on its peg by guarded straight moves in (see
-    HANG_STOP_FORCE_N), then let go and the hand backed out. `options`: (the hand's pose at the
+    HANG_STOP_FORCE_N), then let go and the hand backed out. Where the way in first stops short,
+    `look_again(hand pose there)` may give a new (place, B's points in the hand) to come in to. `options`: (the hand's pose at the
     place, B's points in the hand's frame), best first; the first whose way in the arm can reach
     is used and its index returned. None reachable: the planner's NotFound, before anything
     moved. A later way in out of reach ends the search where it is."""
@@ -457,6 +467,11 @@ def hang(
         stops.append({"short_mm": round(short * 1e3, 1), "force_n": round(float(np.linalg.norm(done.force)), 1)})
         if short < HANG_ARRIVED_M:
             break
+        # stopped far short, B sits in the hand otherwise than it was seen: four blind steps
+        # across stopped at the same 58 mm (and 85 mm) in two rack episodes
+        if look_again is not None and len(stops) == 1 and (seen := look_again(hand)) is not None:
+            target, carried = seen
+            continue
         across = done.force - (done.force @ approach) * approach
         target = target.copy()
         target[:3, 3] += HANG_SEARCH_STEP_M * across / max(float(np.linalg.norm(across)), 1e-9)
@@ -471,63 +486,87 @@ def hang(
     return used
 
 
-def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, timeout: float, hangs: bool) -> None:
-    """B held: carried to the pre-place, looked at there (`perception/locate`: held by friction,
-    it may have turned or slid in the fingers on the lift and the carry), then set in place from
-    where it is seen, not where it was grasped; a hang is threaded onto its peg again with B's
-    points as seen (`pegs.threading_shift`) and put on by guarded moves (`hang`). A view that is
-    not trusted, or a corrected place the arm cannot reach in straight lines, leaves the place
-    as planned."""
-    G, T_B = plan.G, plan.T_B
-    hand = _pre_place(T_B @ G, plan.approach).matrix  # where the carry left the hand
-    at_pre_place = ep.run("carry", lambda: _execute(session, plan.carry, timeout))
-    state = call(session, keys.verb("sim", "robot_state"), RobotStateRequest(), RobotStateReply, timeout)
-    if state.gripper_width < EMPTY_HAND_M:
-        raise Dropped(f"dropped on the lift or the carry (the fingers closed to {state.gripper_width * 1e3:.1f} mm)")
-    expected = hand @ np.linalg.inv(G)  # B's motion, had it moved with the hand
+@dataclass
+class Seen:
+    place: np.ndarray  # the hand pose that puts B where it goes, as B sits in the hand
+    held: np.ndarray  # B's points in the hand's frame
+    motion: np.ndarray  # B's motion from where it was perceived on the table
+    replan: bool  # the place differs from the one the hand was headed for
+
+
+def look(
+    ep: Episode, session, plan: PickAndPlace, clouds: dict, hand: np.ndarray, expected: np.ndarray, timeout: float, hangs: bool, notes: dict
+) -> Seen:
+    """B looked at with the hand at `hand` (`perception/locate`, starting from B's motion
+    `expected`) and the place recomputed from where it is seen: corrected for a shift of 8 mm to
+    8 cm, and a hang threaded onto its peg with B's points as seen (`pegs.threading_shift`). A
+    view that is not trusted, or B not found near the hand, leaves the place as expected. What
+    was seen goes into `notes`."""
     frames = call(session, keys.verb("sim", "capture"), CaptureRequest(cameras=4), CaptureReply, timeout)
     try:
         request = LocateRequest(frames.frames, clouds["B"], Pose(expected), static=clouds["A"])
         seen = ep.run("locate", lambda: call(session, keys.verb("perception", "locate"), request, LocateReply, timeout))
     except NotFound:
         seen = None  # B not near the hand: the judge will tell where it is
+    kept = Seen(seen_place(plan.T_B, expected, hand), transform_points(np.linalg.inv(hand) @ expected, clouds["B"]), expected, False)
+    if seen is None:
+        return kept
+    moved = transform_points(seen.motion.matrix, clouds["B"]) - transform_points(expected, clouds["B"])
+    shift = float(np.linalg.norm(moved, axis=1).max())
+    notes.update({"fitness": round(seen.fitness, 3), "rmse_mm": round(seen.rmse_m * 1e3, 2), "shift_mm": round(shift * 1e3, 1)})
+    if ep.recording is not None:
+        ep.recording.cloud("B_in_hand", seen.cloud)
+    trusted = seen.fitness >= LOCATE_MIN_FITNESS and shift <= LOCATE_SHIFT_M[1]
+    corrected = trusted and shift >= LOCATE_SHIFT_M[0]
+    threaded = trusted and hangs and not plan.squared
+    if not (corrected or threaded):
+        return kept
+    motion = seen.motion.matrix if corrected else expected
+    place = seen_place(plan.T_B, motion, hand)
+    if threaded:
+        # B's points as seen now, brought in with the hand, threaded onto the peg directly:
+        # the registration is 2-2.6 mm off for a mug tilted to hang, the peg leaves 1.5-8 mm
+        # (a squared hang is not: the hand's view of the handle finds its hole worse than that)
+        in_place = transform_points(place @ np.linalg.inv(hand), seen.cloud)
+        across, _ = threading_shift(clouds["A"], in_place, plan.approach, APPROACH_M)
+        place = place.copy()
+        place[:3, 3] += across
+        notes["threaded_mm"] = round(float(np.linalg.norm(across)) * 1e3, 1)
+    return Seen(place, transform_points(np.linalg.inv(hand) @ seen.motion.matrix, clouds["B"]), seen.motion.matrix, True)
+
+
+def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, timeout: float, hangs: bool) -> None:
+    """B held: carried to the pre-place, looked at there (`look`: held by friction, it may have
+    turned or slid in the fingers on the lift and the carry), then set in place from where it is
+    seen, not where it was grasped; a hang is put on by guarded moves (`hang`), and looked at
+    again where its way in first stops short. A corrected place the arm cannot reach in
+    straight lines leaves the place as planned."""
+    G, T_B = plan.G, plan.T_B
+    hand = _pre_place(T_B @ G, plan.approach).matrix  # where the carry left the hand
+    at_pre_place = ep.run("carry", lambda: _execute(session, plan.carry, timeout))
+    state = call(session, keys.verb("sim", "robot_state"), RobotStateRequest(), RobotStateReply, timeout)
+    if state.gripper_width < EMPTY_HAND_M:
+        raise Dropped(f"dropped on the lift or the carry (the fingers closed to {state.gripper_width * 1e3:.1f} mm)")
+    seen = look(ep, session, plan, clouds, hand, hand @ np.linalg.inv(G), timeout, hangs, ep.in_hand)  # expected: B moved with the hand
     grasped = transform_points(np.linalg.inv(G), clouds["B"])  # B in the hand's frame, as grasped
-    place, held, replan = T_B @ G, grasped, False
-    if seen is not None:
-        moved = transform_points(seen.motion.matrix, clouds["B"]) - transform_points(expected, clouds["B"])
-        shift = float(np.linalg.norm(moved, axis=1).max())
-        ep.in_hand = {"fitness": round(seen.fitness, 3), "rmse_mm": round(seen.rmse_m * 1e3, 2), "shift_mm": round(shift * 1e3, 1)}
-        if ep.recording is not None:
-            ep.recording.cloud("B_in_hand", seen.cloud)
-        trusted = seen.fitness >= LOCATE_MIN_FITNESS and shift <= LOCATE_SHIFT_M[1]
-        corrected = trusted and shift >= LOCATE_SHIFT_M[0]
-        if corrected:
-            place = seen_place(T_B, seen.motion.matrix, hand)
-        if trusted and hangs and not plan.squared:
-            # B's points as seen now, brought in with the hand, threaded onto the peg directly:
-            # the registration is 2-2.6 mm off for a mug tilted to hang, the peg leaves 1.5-8 mm
-            # (a squared hang is not: the hand's view of the handle finds its hole worse than that)
-            in_place = transform_points(place @ np.linalg.inv(hand), seen.cloud)
-            across, _ = threading_shift(clouds["A"], in_place, plan.approach, APPROACH_M)
-            place = place.copy()
-            place[:3, 3] += across
-            ep.in_hand["threaded_mm"] = round(float(np.linalg.norm(across)) * 1e3, 1)
-        replan = corrected or (trusted and hangs and not plan.squared)
-        if replan:
-            held = transform_points(np.linalg.inv(hand) @ seen.motion.matrix, clouds["B"])  # in the hand's frame
     q = at_pre_place.final_positions
     if hangs:
+
+        def again(stopped_at: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+            expected = stopped_at @ np.linalg.inv(hand) @ seen.motion  # B moved with the hand since
+            second = look(ep, session, plan, clouds, stopped_at, expected, timeout, hangs, ep.in_hand.setdefault("again", {}))
+            return (second.place, second.held) if second.replan else None
+
         # the place as seen; out of the arm's straight reach, the place as planned
-        options = [(place, held), (T_B @ G, grasped)] if replan else [(place, held)]
-        used = ep.run("place", lambda: hang(ep, session, q, options, plan.approach, clouds["A"], timeout))
-        ep.in_hand["corrected"] = replan and used == 0
+        options = [(seen.place, seen.held), (T_B @ G, grasped)] if seen.replan else [(seen.place, seen.held)]
+        used = ep.run("place", lambda: hang(ep, session, q, options, plan.approach, clouds["A"], timeout, again))
+        ep.in_hand["corrected"] = seen.replan and used == 0
         return
     final = plan.place
-    if replan:
+    if seen.replan:
         try:
-            final = call(
-                session, keys.verb("planner", "plan"), place_request(q, place, plan.approach, held, clouds["A"], False), PlanReply, timeout
-            )
+            request = place_request(q, seen.place, plan.approach, seen.held, clouds["A"], False)
+            final = call(session, keys.verb("planner", "plan"), request, PlanReply, timeout)
         except NotFound:
             pass  # out of the arm's straight reach: the place as planned
         ep.in_hand["corrected"] = final is not plan.place

@@ -183,6 +183,50 @@ def test_a_hang_stopped_by_a_contact_comes_in_again_moved_the_way_it_was_pushed(
     assert release.gripper == [0.08, 0.08] and release.linear == [True, True]
 
 
+def test_a_hang_stopped_short_is_looked_at_again_and_comes_in_where_b_is_seen(monkeypatch):
+    """The first guarded way in stops 6 cm short: B is looked at again with the hand where it
+    stopped, and the next way in goes to the place as seen then (not 3 mm across the old one),
+    with B's points as seen; a second stop is a blind step across, as before."""
+    import rndf_harness.demo as demo
+    from rndf_protocol.messages import ExecuteReply, PlanReply, Trajectory
+
+    approach = _rise()
+    u, _ = _across(approach)
+    place, seen_place = np.eye(4), np.eye(4)
+    seen_place[:3, 3] = [0.004, -0.003, 0.0]
+    seen_B = _ring(0.06, np.array([0.0, 0.002, 0.0]))
+    pushes = iter([(0.06, 6.0 * approach), (0.03, 5.0 * u + 3.0 * approach), (0.005, 6.0 * approach)])
+    plans, looked = [], []
+
+    def scripted(session, key, request, reply_type, timeout):
+        if key.endswith("execute"):
+            target = plans[-1].waypoints[-1].matrix
+            if request.stop_force_n == 0:
+                return ExecuteReply(True, "ok", np.zeros(7), tool_pose=Pose(target))
+            short, force = next(pushes)
+            reached = target.copy()
+            reached[:3, 3] += short * approach
+            return ExecuteReply(True, "stopped", np.zeros(7), True, force, Pose(reached))
+        plans.append(request)
+        return PlanReply(Trajectory(np.ones(1), np.zeros((1, 7)), np.zeros(1)), {})
+
+    def look_again(hand):
+        looked.append(hand)
+        return seen_place, seen_B
+
+    monkeypatch.setattr(demo, "call", scripted)
+    ep = demo.Episode("mug_on_rack", 0)
+    demo.hang(ep, None, np.zeros(7), [(place, _ring(0.06, np.zeros(3)))], approach, _rack(), 1.0, look_again)
+    first, second, third, _release = plans
+    np.testing.assert_allclose(first.waypoints[1].matrix, place)
+    assert len(looked) == 1, "looked at again only where the way in first stopped"
+    np.testing.assert_allclose(looked[0][:3, 3], 0.06 * approach, atol=1e-12)
+    np.testing.assert_allclose(second.waypoints[1].matrix, seen_place)
+    np.testing.assert_allclose(second.carried, seen_B)
+    np.testing.assert_allclose(third.waypoints[1].matrix[:3, 3], seen_place[:3, 3] + demo.HANG_SEARCH_STEP_M * u, atol=1e-12)
+    assert [s["short_mm"] for s in ep.in_hand["stops"]] == [60.0, 30.0, 5.0]
+
+
 def test_a_hang_let_go_where_the_hand_cannot_back_out_only_opens(monkeypatch):
     """The way in ends where backing out along the hand's axis is out of reach: the hand opens
     where it is rather than the episode failing with B still held."""
