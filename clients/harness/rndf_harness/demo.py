@@ -337,6 +337,7 @@ class PickAndPlace:
     G: np.ndarray  # the hand's pose at the grasp
     approach: np.ndarray  # unit direction B comes in from
     squared: bool = False  # the place's `Place.squared`
+    others: list[Place] = field(default_factory=list)  # the other places, best first: a hang seen out of reach tries them
 
 
 def plan_pick_and_place(
@@ -366,6 +367,7 @@ def plan_pick_and_place(
                 G,
                 approach,
                 places[k].squared,
+                [p for n, p in enumerate(places) if n != k],
             )
         except RndfError as exc:
             errors.append(f"{stage}: {exc.message}")
@@ -427,25 +429,25 @@ def hang(
     ep: Episode,
     session,
     start: np.ndarray,
-    options: list[tuple[np.ndarray, np.ndarray]],
-    approach: np.ndarray,
+    options: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
     A: np.ndarray,
     timeout: float,
-    look_again: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray] | None] | None = None,
+    look_again: Callable[[np.ndarray, int], tuple[np.ndarray, np.ndarray, np.ndarray] | None] | None = None,
 ) -> int:
     """B in the hand at the pre-place, hung on its peg by guarded straight moves in (see
-    HANG_STOP_FORCE_N), then let go and the hand backed out. Where the way in first stops short,
-    `look_again(hand pose there)` may give a new (place, B's points in the hand) to come in to. `options`: (the hand's pose at the
-    place, B's points in the hand's frame), best first; the first whose way in the arm can reach
-    is used and its index returned. None reachable: the planner's NotFound, before anything
-    moved. A later way in out of reach ends the search where it is."""
+    HANG_STOP_FORCE_N), then let go and the hand backed out. `options`: (the hand's pose at the
+    place, B's points in the hand's frame, the unit direction the way in comes from), best
+    first; the first whose way in the arm can reach is used and its index returned. None
+    reachable: the planner's NotFound, before anything moved. Where the way in first stops
+    short, `look_again(the hand's pose there, the option's index)` may give a new option to
+    come in to; a later way in out of reach ends the search where it is."""
 
-    def way_in(q: np.ndarray, target: np.ndarray, carried: np.ndarray) -> PlanReply:
+    def way_in(q: np.ndarray, target: np.ndarray, carried: np.ndarray, approach: np.ndarray) -> PlanReply:
         return call(session, keys.verb("planner", "plan"), insert_request(q, target, approach, carried, A), PlanReply, timeout)
 
-    for used, (target, carried) in enumerate(options):
+    for used, (target, carried, approach) in enumerate(options):
         try:
-            insert = way_in(start, target, carried)
+            insert = way_in(start, target, carried, approach)
             break
         except NotFound:
             if used == len(options) - 1:
@@ -454,7 +456,7 @@ def hang(
     for attempt in range(HANG_TRIES):
         if attempt:
             try:
-                insert = way_in(q, target, carried)
+                insert = way_in(q, target, carried, approach)
             except NotFound:
                 break
         done = _execute(session, insert, timeout, HANG_STOP_FORCE_N)
@@ -469,8 +471,8 @@ def hang(
             break
         # stopped far short, B sits in the hand otherwise than it was seen: four blind steps
         # across stopped at the same 58 mm (and 85 mm) in two rack episodes
-        if look_again is not None and len(stops) == 1 and (seen := look_again(hand)) is not None:
-            target, carried = seen
+        if look_again is not None and len(stops) == 1 and (seen := look_again(hand, used)) is not None:
+            target, carried, approach = seen
             continue
         across = done.force - (done.force @ approach) * approach
         target = target.copy()
@@ -487,86 +489,99 @@ def hang(
 
 
 @dataclass
-class Seen:
-    place: np.ndarray  # the hand pose that puts B where it goes, as B sits in the hand
-    held: np.ndarray  # B's points in the hand's frame
-    motion: np.ndarray  # B's motion from where it was perceived on the table
-    replan: bool  # the place differs from the one the hand was headed for
+class Sighting:
+    motion: np.ndarray  # B's motion from where it was perceived on the table, as best known
+    cloud: np.ndarray | None  # B's points as seen now (world), when the view is trusted
+    moved: bool  # B was seen to have moved in the hand (8 mm to 8 cm): `motion` is the seen one
 
 
-def look(
-    ep: Episode, session, plan: PickAndPlace, clouds: dict, hand: np.ndarray, expected: np.ndarray, timeout: float, hangs: bool, notes: dict
-) -> Seen:
-    """B looked at with the hand at `hand` (`perception/locate`, starting from B's motion
-    `expected`) and the place recomputed from where it is seen: corrected for a shift of 8 mm to
-    8 cm, and a hang threaded onto its peg with B's points as seen (`pegs.threading_shift`). A
-    view that is not trusted, or B not found near the hand, leaves the place as expected. What
-    was seen goes into `notes`."""
+def look(ep: Episode, session, clouds: dict, expected: np.ndarray, timeout: float, notes: dict) -> Sighting:
+    """B looked at in the hand (`perception/locate`, starting from B's motion `expected`): its
+    motion as seen for a shift of 8 mm to 8 cm, else the expected one. An untrusted view, or B
+    not found near the hand, leaves the expected motion. What was seen goes into `notes`."""
     frames = call(session, keys.verb("sim", "capture"), CaptureRequest(cameras=4), CaptureReply, timeout)
     try:
         request = LocateRequest(frames.frames, clouds["B"], Pose(expected), static=clouds["A"])
         seen = ep.run("locate", lambda: call(session, keys.verb("perception", "locate"), request, LocateReply, timeout))
     except NotFound:
-        seen = None  # B not near the hand: the judge will tell where it is
-    kept = Seen(seen_place(plan.T_B, expected, hand), transform_points(np.linalg.inv(hand) @ expected, clouds["B"]), expected, False)
-    if seen is None:
-        return kept
+        return Sighting(expected, None, False)  # B not near the hand: the judge will tell where it is
     moved = transform_points(seen.motion.matrix, clouds["B"]) - transform_points(expected, clouds["B"])
     shift = float(np.linalg.norm(moved, axis=1).max())
     notes.update({"fitness": round(seen.fitness, 3), "rmse_mm": round(seen.rmse_m * 1e3, 2), "shift_mm": round(shift * 1e3, 1)})
     if ep.recording is not None:
         ep.recording.cloud("B_in_hand", seen.cloud)
-    trusted = seen.fitness >= LOCATE_MIN_FITNESS and shift <= LOCATE_SHIFT_M[1]
-    corrected = trusted and shift >= LOCATE_SHIFT_M[0]
-    threaded = trusted and hangs and not plan.squared
-    if not (corrected or threaded):
-        return kept
-    motion = seen.motion.matrix if corrected else expected
-    place = seen_place(plan.T_B, motion, hand)
-    if threaded:
-        # B's points as seen now, brought in with the hand, threaded onto the peg directly:
-        # the registration is 2-2.6 mm off for a mug tilted to hang, the peg leaves 1.5-8 mm
-        # (a squared hang is not: the hand's view of the handle finds its hole worse than that)
-        in_place = transform_points(place @ np.linalg.inv(hand), seen.cloud)
-        across, _ = threading_shift(clouds["A"], in_place, plan.approach, APPROACH_M)
-        place = place.copy()
-        place[:3, 3] += across
-        notes["threaded_mm"] = round(float(np.linalg.norm(across)) * 1e3, 1)
-    return Seen(place, transform_points(np.linalg.inv(hand) @ seen.motion.matrix, clouds["B"]), seen.motion.matrix, True)
+    if seen.fitness < LOCATE_MIN_FITNESS or shift > LOCATE_SHIFT_M[1]:
+        return Sighting(expected, None, False)
+    corrected = shift >= LOCATE_SHIFT_M[0]
+    return Sighting(seen.motion.matrix if corrected else expected, seen.cloud, corrected)
+
+
+def placed_as_seen(sight: Sighting, place: Place, hand: np.ndarray, clouds: dict, hangs: bool) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(the hand pose that puts B at `place` as B sits in the hand, B's points in the hand's
+    frame, whether that differs from the place as B was expected) with the hand at `hand`
+    when B was seen; a hang threaded onto its peg with B's points as seen
+    (`pegs.threading_shift`)."""
+    target = seen_place(place.T_B, sight.motion, hand)
+    held = transform_points(np.linalg.inv(hand) @ sight.motion, clouds["B"])
+    if not (hangs and sight.cloud is not None and not place.squared):
+        return target, held, sight.moved
+    # B's points as seen now, brought in with the hand, threaded onto the peg directly: the
+    # registration is 2-2.6 mm off for a mug tilted to hang, the peg leaves 1.5-8 mm (a squared
+    # hang is not: the hand's view of the handle finds its hole worse than that)
+    in_place = transform_points(target @ np.linalg.inv(hand), sight.cloud)
+    across, _ = threading_shift(clouds["A"], in_place, place.approach, APPROACH_M)
+    target = target.copy()
+    target[:3, 3] += across
+    return target, held, True
 
 
 def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, timeout: float, hangs: bool) -> None:
     """B held: carried to the pre-place, looked at there (`look`: held by friction, it may have
     turned or slid in the fingers on the lift and the carry), then set in place from where it is
-    seen, not where it was grasped; a hang is put on by guarded moves (`hang`), and looked at
-    again where its way in first stops short. A corrected place the arm cannot reach in
-    straight lines leaves the place as planned."""
+    seen, not where it was grasped (`placed_as_seen`). A hang is put on by guarded moves
+    (`hang`) at its place as seen or, out of the arm's straight reach, at the other places as
+    seen, then as planned; and looked at again where its way in first stops short. Any other
+    place as seen but out of reach is put as planned."""
     G, T_B = plan.G, plan.T_B
     hand = _pre_place(T_B @ G, plan.approach).matrix  # where the carry left the hand
     at_pre_place = ep.run("carry", lambda: _execute(session, plan.carry, timeout))
     state = call(session, keys.verb("sim", "robot_state"), RobotStateRequest(), RobotStateReply, timeout)
     if state.gripper_width < EMPTY_HAND_M:
         raise Dropped(f"dropped on the lift or the carry (the fingers closed to {state.gripper_width * 1e3:.1f} mm)")
-    seen = look(ep, session, plan, clouds, hand, hand @ np.linalg.inv(G), timeout, hangs, ep.in_hand)  # expected: B moved with the hand
-    grasped = transform_points(np.linalg.inv(G), clouds["B"])  # B in the hand's frame, as grasped
+    sight = look(ep, session, clouds, hand @ np.linalg.inv(G), timeout, ep.in_hand)  # expected: B moved with the hand
+    chosen = Place(T_B, plan.approach, plan.squared)
     q = at_pre_place.final_positions
     if hangs:
+        # (target, B in the hand, approach, its place, whether as seen); B seen moved in the
+        # hand, the other places as seen come before the chosen one as planned: 3 of 5 rack
+        # misses had B 3.5-5 cm off in the hand and the place as seen out of reach
+        options = []
+        for place in [chosen, *plan.others] if sight.moved else [chosen]:
+            target, held, replan = placed_as_seen(sight, place, hand, clouds, hangs)
+            if replan:
+                options.append((target, held, place.approach, place, True))
+        options.append((T_B @ G, transform_points(np.linalg.inv(G), clouds["B"]), plan.approach, chosen, False))
 
-        def again(stopped_at: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-            expected = stopped_at @ np.linalg.inv(hand) @ seen.motion  # B moved with the hand since
-            second = look(ep, session, plan, clouds, stopped_at, expected, timeout, hangs, ep.in_hand.setdefault("again", {}))
-            return (second.place, second.held) if second.replan else None
+        def again(stopped_at: np.ndarray, used: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+            expected = stopped_at @ np.linalg.inv(hand) @ sight.motion  # B moved with the hand since
+            second = look(ep, session, clouds, expected, timeout, ep.in_hand.setdefault("again", {}))
+            if second.cloud is None:
+                return None
+            place = options[used][3]
+            target, held, _ = placed_as_seen(second, place, stopped_at, clouds, hangs)
+            return target, held, place.approach
 
-        # the place as seen; out of the arm's straight reach, the place as planned
-        options = [(seen.place, seen.held), (T_B @ G, grasped)] if seen.replan else [(seen.place, seen.held)]
-        used = ep.run("place", lambda: hang(ep, session, q, options, plan.approach, clouds["A"], timeout, again))
-        ep.in_hand["corrected"] = seen.replan and used == 0
+        used = ep.run("place", lambda: hang(ep, session, q, [o[:3] for o in options], clouds["A"], timeout, again))
+        ep.in_hand["corrected"] = options[used][4]
+        ep.in_hand["other_place"] = options[used][3] is not chosen
         return
     final = plan.place
-    if seen.replan:
+    target, held, replan = placed_as_seen(sight, chosen, hand, clouds, hangs)
+    if replan:
         try:
-            request = place_request(q, seen.place, plan.approach, seen.held, clouds["A"], False)
-            final = call(session, keys.verb("planner", "plan"), request, PlanReply, timeout)
+            final = call(
+                session, keys.verb("planner", "plan"), place_request(q, target, plan.approach, held, clouds["A"], False), PlanReply, timeout
+            )
         except NotFound:
             pass  # out of the arm's straight reach: the place as planned
         ep.in_hand["corrected"] = final is not plan.place

@@ -144,6 +144,48 @@ def test_a_hang_is_threaded_again_with_the_mug_as_seen_in_the_hand(monkeypatch):
     assert release.gripper == [0.08, 0.08], "let go where the way in ended"
 
 
+def test_b_seen_moved_far_in_the_hand_is_hung_at_another_place_before_the_planned_one(monkeypatch):
+    """B is seen 3 cm off in the hand and its place as seen is out of the arm's straight reach:
+    the way in goes to the solution's other place (here 5 cm along the rack) as B is seen, not
+    to the chosen place as planned, which is 3 cm wrong."""
+    import rndf_harness.demo as demo
+    from rndf_protocol import NotFound
+    from rndf_protocol.messages import CaptureReply, ExecuteReply, LocateReply, PlanReply, RobotStateReply, Trajectory
+
+    hand = demo._pre_place(np.eye(4), _rise()).matrix  # grasped at B's frame, placed at T_B = I
+    slid = np.eye(4)
+    slid[:3, 3] = [0.0, 0.0, -0.03]
+    other = np.eye(4)
+    other[:3, 3] = [0.0, 0.05, 0.0]
+    B = _ring(0.06, np.zeros(3))
+    motion = hand @ slid  # B moved with the hand, then slid 3 cm down in it
+    seen_as_is = demo.seen_place(np.eye(4), motion, hand)
+    plans = []
+
+    def scripted(session, key, request, reply_type, timeout):
+        if key.endswith("robot_state"):
+            return RobotStateReply(np.zeros(7), 0.006)
+        if key.endswith("locate"):
+            return LocateReply(Pose(motion), 0.95, 0.001, transform_points(motion, B).astype(np.float32))
+        if key.endswith("capture"):
+            return CaptureReply([], {})
+        if key.endswith("execute"):
+            return ExecuteReply(True, "ok", np.zeros(7), tool_pose=plans[-1].waypoints[-1] if plans else Pose.identity())
+        if request.gripper == [0.0, 0.0] and np.linalg.norm(request.waypoints[1].matrix[:3, 3] - seen_as_is[:3, 3]) < 0.01:
+            raise NotFound("waypoints[1]: the straight tool line to it leaves the arm's reach or collides")
+        plans.append(request)
+        return PlanReply(Trajectory(np.ones(1), np.zeros((1, 7)), np.zeros(1)), {})
+
+    monkeypatch.setattr(demo, "call", scripted)
+    planned = PlanReply(Trajectory(np.zeros(1), np.zeros((1, 7)), np.zeros(1)), {})
+    plan = demo.PickAndPlace(planned, planned, planned, np.eye(4), np.eye(4), _rise(), True, [demo.Place(other, _rise(), True)])
+    ep = demo.Episode("mug_on_rack", 0)
+    demo.carry_and_place(ep, None, plan, {"A": _rack(), "B": B}, 1.0, hangs=True)
+    insert = plans[0]
+    np.testing.assert_allclose(insert.waypoints[1].matrix, demo.seen_place(other, motion, hand), atol=1e-12)
+    assert ep.in_hand["corrected"] and ep.in_hand["other_place"] and ep.in_hand["shift_mm"] == pytest.approx(30.0, abs=0.5)
+
+
 def test_a_hang_stopped_by_a_contact_comes_in_again_moved_the_way_it_was_pushed(monkeypatch):
     """The guarded way in stops 4 cm short, pushed across the peg (and back): B backs out and
     comes in again moved HANG_SEARCH_STEP_M across the way it was pushed; stopped again within
@@ -172,7 +214,7 @@ def test_a_hang_stopped_by_a_contact_comes_in_again_moved_the_way_it_was_pushed(
 
     monkeypatch.setattr(demo, "call", scripted)
     ep = demo.Episode("mug_on_rack", 0)
-    assert demo.hang(ep, None, np.zeros(7), [(place, _ring(0.06, np.zeros(3)))], approach, _rack(), 1.0) == 0
+    assert demo.hang(ep, None, np.zeros(7), [(place, _ring(0.06, np.zeros(3)), approach)], _rack(), 1.0) == 0
     first, second, release = plans
     assert stops == [demo.HANG_STOP_FORCE_N] * 2, "both ways in are guarded"
     np.testing.assert_allclose(first.waypoints[1].matrix, place)
@@ -210,13 +252,14 @@ def test_a_hang_stopped_short_is_looked_at_again_and_comes_in_where_b_is_seen(mo
         plans.append(request)
         return PlanReply(Trajectory(np.ones(1), np.zeros((1, 7)), np.zeros(1)), {})
 
-    def look_again(hand):
+    def look_again(hand, used):
         looked.append(hand)
-        return seen_place, seen_B
+        assert used == 0
+        return seen_place, seen_B, approach
 
     monkeypatch.setattr(demo, "call", scripted)
     ep = demo.Episode("mug_on_rack", 0)
-    demo.hang(ep, None, np.zeros(7), [(place, _ring(0.06, np.zeros(3)))], approach, _rack(), 1.0, look_again)
+    demo.hang(ep, None, np.zeros(7), [(place, _ring(0.06, np.zeros(3)), approach)], _rack(), 1.0, look_again)
     first, second, third, _release = plans
     np.testing.assert_allclose(first.waypoints[1].matrix, place)
     assert len(looked) == 1, "looked at again only where the way in first stopped"
@@ -246,7 +289,7 @@ def test_a_hang_let_go_where_the_hand_cannot_back_out_only_opens(monkeypatch):
         return PlanReply(Trajectory(np.ones(1), np.zeros((1, 7)), np.zeros(1)), {})
 
     monkeypatch.setattr(demo, "call", scripted)
-    demo.hang(demo.Episode("mug_on_rack", 0), None, np.zeros(7), [(np.eye(4), _ring(0.06, np.zeros(3)))], _rise(), _rack(), 1.0)
+    demo.hang(demo.Episode("mug_on_rack", 0), None, np.zeros(7), [(np.eye(4), _ring(0.06, np.zeros(3)), _rise())], _rack(), 1.0)
     insert, opening = plans
     assert insert.gripper == [0.0, 0.0] and opening.gripper == [0.08] and len(executed) == 2
     np.testing.assert_allclose(opening.waypoints[0].matrix, np.eye(4))
@@ -278,13 +321,13 @@ def test_a_hang_out_of_reach_as_seen_is_put_on_as_planned(monkeypatch):
 
     monkeypatch.setattr(demo, "call", scripted)
     B = _ring(0.06, np.zeros(3))
-    options = [(seen, B), (planned, B)]
-    assert demo.hang(demo.Episode("mug_on_rack", 0), None, np.zeros(7), options, _rise(), _rack(), 1.0) == 1
+    options = [(seen, B, _rise()), (planned, B, _rise())]
+    assert demo.hang(demo.Episode("mug_on_rack", 0), None, np.zeros(7), options, _rack(), 1.0) == 1
     np.testing.assert_allclose(plans[0].waypoints[1].matrix, planned)
     reachable.clear()
     executed.clear()
     with pytest.raises(NotFound, match="straight tool line"):
-        demo.hang(demo.Episode("mug_on_rack", 0), None, np.zeros(7), options, _rise(), _rack(), 1.0)
+        demo.hang(demo.Episode("mug_on_rack", 0), None, np.zeros(7), options, _rack(), 1.0)
     assert executed == []
 
 
