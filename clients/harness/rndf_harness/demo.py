@@ -442,23 +442,27 @@ def hang(
     short, `look_again(the hand's pose there, the option's index)` may give a new option to
     come in to; a later way in out of reach ends the search where it is."""
 
-    def way_in(q: np.ndarray, target: np.ndarray, carried: np.ndarray, approach: np.ndarray) -> PlanReply:
-        return call(session, keys.verb("planner", "plan"), insert_request(q, target, approach, carried, A), PlanReply, timeout)
+    def first_reachable(q: np.ndarray, candidates: list) -> tuple[int, PlanReply] | None:
+        for k, (target, carried, approach) in enumerate(candidates):
+            try:
+                return k, call(session, keys.verb("planner", "plan"), insert_request(q, target, approach, carried, A), PlanReply, timeout)
+            except NotFound:
+                continue
+        return None
 
-    for used, (target, carried, approach) in enumerate(options):
-        try:
-            insert = way_in(start, target, carried, approach)
-            break
-        except NotFound:
-            if used == len(options) - 1:
-                raise
-    q, stops = start, []
+    reached = first_reachable(start, options[:-1]) or (len(options) - 1, None)
+    used, insert = reached
+    target, carried, approach = options[used]
+    if insert is None:  # the last one: out of reach too, the planner's NotFound says why
+        insert = call(session, keys.verb("planner", "plan"), insert_request(start, target, approach, carried, A), PlanReply, timeout)
+    q, stops, ahead = start, [], []
     for attempt in range(HANG_TRIES):
         if attempt:
-            try:
-                insert = way_in(q, target, carried, approach)
-            except NotFound:
+            reached = first_reachable(q, ahead)
+            if reached is None:
                 break
+            target, carried, approach = ahead[reached[0]]
+            insert = reached[1]
         done = _execute(session, insert, timeout, HANG_STOP_FORCE_N)
         if done.tool_pose is None:
             raise Internal("the robot driver reports no tool pose: a guarded hang needs it")
@@ -469,14 +473,15 @@ def hang(
         stops.append({"short_mm": round(short * 1e3, 1), "force_n": round(float(np.linalg.norm(done.force)), 1)})
         if short < HANG_ARRIVED_M:
             break
-        # stopped far short, B sits in the hand otherwise than it was seen: four blind steps
-        # across stopped at the same 58 mm (and 85 mm) in two rack episodes
-        if look_again is not None and len(stops) == 1 and (seen := look_again(hand, used)) is not None:
-            target, carried, approach = seen
-            continue
         across = done.force - (done.force @ approach) * approach
-        target = target.copy()
-        target[:3, 3] += HANG_SEARCH_STEP_M * across / max(float(np.linalg.norm(across)), 1e-9)
+        stepped = target.copy()
+        stepped[:3, 3] += HANG_SEARCH_STEP_M * across / max(float(np.linalg.norm(across)), 1e-9)
+        ahead = [(stepped, carried, approach)]
+        # stopped far short, B sits in the hand otherwise than it was seen: four blind steps
+        # across stopped at the same 58 mm (and 85 mm) in two rack episodes. The place as seen
+        # again first, the step across where that is out of reach
+        if look_again is not None and len(stops) == 1 and (seen := look_again(hand, used)) is not None:
+            ahead.insert(0, seen)
     ep.in_hand["stops"] = stops
     try:
         release = call(session, keys.verb("planner", "plan"), release_request(q, hand, A), PlanReply, timeout)

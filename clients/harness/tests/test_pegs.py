@@ -270,6 +270,43 @@ def test_a_hang_stopped_short_is_looked_at_again_and_comes_in_where_b_is_seen(mo
     assert [s["short_mm"] for s in ep.in_hand["stops"]] == [60.0, 30.0, 5.0]
 
 
+def test_a_hang_looked_at_again_out_of_reach_steps_across_instead(monkeypatch):
+    """Looked at again where the way in stopped, B's place as seen then is out of the arm's
+    straight reach: the next way in is the blind step across the way it was pushed."""
+    import rndf_harness.demo as demo
+    from rndf_protocol import NotFound
+    from rndf_protocol.messages import ExecuteReply, PlanReply, Trajectory
+
+    approach = _rise()
+    u, _ = _across(approach)
+    seen_place = np.eye(4)
+    seen_place[:3, 3] = [0.02, 0.0, 0.0]
+    pushes = iter([(0.06, 5.0 * u + 3.0 * approach), (0.005, 6.0 * approach)])
+    plans = []
+
+    def scripted(session, key, request, reply_type, timeout):
+        if key.endswith("execute"):
+            target = plans[-1].waypoints[-1].matrix
+            if request.stop_force_n == 0:
+                return ExecuteReply(True, "ok", np.zeros(7), tool_pose=Pose(target))
+            short, force = next(pushes)
+            reached = target.copy()
+            reached[:3, 3] += short * approach
+            return ExecuteReply(True, "stopped", np.zeros(7), True, force, Pose(reached))
+        if len(request.waypoints) == 2 and np.allclose(request.waypoints[1].matrix, seen_place):
+            raise NotFound("waypoints[1]: the straight tool line to it leaves the arm's reach or collides")
+        plans.append(request)
+        return PlanReply(Trajectory(np.ones(1), np.zeros((1, 7)), np.zeros(1)), {})
+
+    monkeypatch.setattr(demo, "call", scripted)
+    ep = demo.Episode("mug_on_rack", 0)
+    B = _ring(0.06, np.zeros(3))
+    demo.hang(ep, None, np.zeros(7), [(np.eye(4), B, approach)], _rack(), 1.0, lambda hand, used: (seen_place, B, approach))
+    _first, second, _release = plans
+    np.testing.assert_allclose(second.waypoints[1].matrix[:3, 3], demo.HANG_SEARCH_STEP_M * u, atol=1e-12)
+    assert [s["short_mm"] for s in ep.in_hand["stops"]] == [60.0, 5.0]
+
+
 def test_a_hang_let_go_where_the_hand_cannot_back_out_only_opens(monkeypatch):
     """The way in ends where backing out along the hand's axis is out of reach: the hand opens
     where it is rather than the episode failing with B still held."""
