@@ -49,8 +49,8 @@ def test_the_hand_is_clear_of_obstacles_all_along_its_way_in():
 
 def test_gravity_s_lever_about_the_grasp_is_taken_where_b_is_put():
     """A grasp 5 cm above B's centre: no lever on the lift (the weight hangs below the hand), its
-    whole height once B is laid on its side; and laid so, the best grasps are the ones at the
-    height of its centre."""
+    whole height once B is laid on its side; and laid so, the best grasp is at the height of its
+    centre, and the best few nearer it than those for the lift alone."""
     centre = np.array([0.5, 0.0, 0.685])
     T = np.eye(4)
     T[:3, 3] = centre + [0.0, 0.0, 0.05]
@@ -62,8 +62,48 @@ def test_gravity_s_lever_about_the_grasp_is_taken_where_b_is_put():
     laid = np.eye(4)
     laid[:3, :3] = on_its_side[:3, :3]
     laid[:3, 3] = cloud.mean(0) - laid[:3, :3] @ cloud.mean(0) + [0.0, 0.0, 0.2]
-    best = GraspCore().propose(GraspRequest(cloud, count=3, places=[Pose(laid)])).grasps
-    assert all(abs(g.pose.matrix[2, 3] - cloud.mean(0)[2]) < 0.015 for g in best), [g.pose.matrix[2, 3] for g in best]
+
+    def off_centre(places: list[Pose]) -> np.ndarray:  # the best three's heights over B's centre
+        return np.array(
+            [g.pose.matrix[2, 3] - cloud.mean(0)[2] for g in GraspCore().propose(GraspRequest(cloud, count=3, places=places)).grasps]
+        )
+
+    laid_down, lifted_only = off_centre([Pose(laid)]), off_centre([])
+    assert abs(laid_down[0]) < 0.01, laid_down
+    assert np.abs(laid_down).mean() < 0.5 * np.abs(lifted_only).mean(), (laid_down, lifted_only)
+
+
+def test_a_pair_closing_straight_up_gets_a_hand_from_the_side():
+    """Contacts exactly one above the other (a flat base under its inside floor): the approach
+    cannot come from above, and the frame is still a rotation, not NaN."""
+    T = GraspCore()._frame(np.array([0.5, 0.0, 0.625]), np.array([0.5, 0.0, 0.629]))
+    assert np.isfinite(T).all()
+    assert np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-9) and np.linalg.det(T[:3, :3]) == pytest.approx(1.0)
+    assert abs(T[2, 2]) < 1e-9, "the approach is level"
+
+
+def test_a_finer_grid_is_tried_where_the_coarse_one_leaves_no_grasp():
+    """Thinned to 3 cm cubes, a 6 cm cylinder keeps no pair of facing points (as a 4 mm grid
+    merges the faces of a 3 mm bowl wall); the next grid in the list still finds its grasps."""
+    cloud = _cylinder()
+    with pytest.raises(NotFound):
+        GraspCore(GraspConfig(voxels_m=(0.03,))).propose(GraspRequest(cloud, count=5))
+    assert len(GraspCore(GraspConfig(voxels_m=(0.03, 0.004))).propose(GraspRequest(cloud, count=5)).grasps) == 5
+
+
+def test_the_whole_hand_is_kept_above_the_table():
+    """A grasp 1.5 cm over the table: from straight above its fingertips clear the table; tilted
+    75 deg about the closing line they still do, but the side of the hand is in the table."""
+    core = GraspCore()
+    down = np.array([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]])  # the approach (z) straight down
+    frames = np.stack([np.eye(4)] * 2)
+    frames[:, :3, 3] = [0.5, 0.0, core.cfg.table_height + 0.015]
+    tilt = np.deg2rad(75)
+    about_y = np.array([[np.cos(tilt), 0, np.sin(tilt)], [0, 1, 0], [-np.sin(tilt), 0, np.cos(tilt)]])
+    frames[0, :3, :3], frames[1, :3, :3] = down, about_y @ down
+    fingertips_low = frames[:, 2, 3] + frames[:, 2, 2] * 0.0074
+    assert (fingertips_low > core.cfg.table_height + 0.005).all()
+    assert core._below_table(frames, 0.03).tolist() == [False, True]
 
 
 def _in_box(points: np.ndarray, T: np.ndarray, centre: np.ndarray, half: np.ndarray) -> bool:
