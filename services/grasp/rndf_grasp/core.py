@@ -6,9 +6,10 @@ pairs whose joining line lies inside both contacts' friction cones; each is give
 closest to straight down that is perpendicular to the closing line, and that approach turned
 about the closing line by a few tilts (so a grasp exists for a place that needs the hand to
 come from the side, e.g. hanging a mug by its handle). Each is rejected if the fingers or the
-palm would hit the object's other points, the obstacles (A) or the table (the hand's whole
-collision mesh), or if the arm cannot reach it (its wrist too, at the grasp and above it), or (given the places B is bound for) if the hand would hit the obstacles at every one
-of them (unless that leaves none). The hand is checked open to the grasp's width (the contacts'
+palm would hit the object's other points or the obstacles (A), if the hand (its whole collision
+mesh) would meet the table, if the arm cannot reach it (its wrist too, at the grasp and above
+it), or (given the places B is bound for) if the hand would hit the obstacles at every one of
+them (unless that leaves none). The hand is checked open to the grasp's width (the contacts'
 span and a clearance each side: what it opens to for its way in) over the whole straight
 approach, not only where it closes. Survivors are ranked by antipodality, nearness to the
 centroid, how vertical the approach is, and the lever gravity has on B about the grasp on the
