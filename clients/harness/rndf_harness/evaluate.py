@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from rndf_harness.fit import hang_fits
 from rndf_protocol import RndfError
 from rndf_protocol.messages import Demo, SolveReply, SolveRequest, transform_points
 from rndf_sim.objects import SPLITS, ObjectInstance, make_object
@@ -111,6 +112,8 @@ def run_trials(
             frames = world.capture(cameras)
             clouds = {role: world.object_cloud(role, frames) for role in ("A", "B")}
             outcome = {"trial": k, "A": A.name, "B": B.name}
+            if rel.hangs_on_peg:
+                outcome["fits"] = hang_fits(A, B)
             try:
                 reply = solve(SolveRequest(task, clouds))
             except RndfError as exc:
@@ -153,5 +156,22 @@ def run_trials(
         "seed": seed,
         "success_rate": rate,
         "median_placement_error_mm": float(np.median(errors)) if errors else None,
+        **fit_summary(outcomes),
         "outcomes": outcomes,
+    }
+
+
+def fit_summary(outcomes: list[dict]) -> dict:
+    """For trials whose pair's fit is known (`fit.hang_fits`): how many fit, the success over
+    those, and the solver's infeasible verdicts on pairs that fit and on pairs that do not."""
+    known = [o for o in outcomes if o.get("fits") is not None]
+    if not known:
+        return {}
+    fitting = [o for o in known if o["fits"]]
+    infeasible = [o for o in known if o["reason"].startswith("solve failed: INFEASIBLE")]
+    return {
+        "pairs_that_fit": len(fitting),
+        "pairs_known": len(known),
+        "success_rate_where_it_fits": float(np.mean([o["success"] for o in fitting])) if fitting else None,
+        "infeasible_verdicts": {"fits": sum(o["fits"] for o in infeasible), "does_not_fit": sum(not o["fits"] for o in infeasible)},
     }

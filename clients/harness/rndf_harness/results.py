@@ -151,6 +151,7 @@ def generalisation_table(results_dir: Path) -> str:
     reason: how far it carries beyond the objects its models were trained on."""
     cells: dict[tuple[str, str], dict[str, dict]] = {}
     misses: dict[tuple[str, str], dict[str, int]] = {}
+    fits: dict[tuple[str, str], Counter] = {}
     for path in sorted(results_dir.glob("success_*.json")):
         f = json.loads(path.read_text())["figures"]
         plain = f.get("method", "rndf") == "rndf" and f.get("ablation", "none") == "none" and f.get("cameras", 4) == 4
@@ -159,6 +160,15 @@ def generalisation_table(results_dir: Path) -> str:
         row = (f["task"], object_set(f.get("objects", "procedural")))
         by_setting = cells.setdefault(row, {})
         by_setting[f["setting"]] = _pooled(by_setting.get(f["setting"]), f, path)
+        if f["setting"] == "upright" and f.get("pairs_known"):
+            fit = fits.setdefault(row, Counter())
+            fit.update(
+                ok=round((f["success_rate_where_it_fits"] or 0.0) * f["pairs_that_fit"]),
+                fit=f["pairs_that_fit"],
+                known=f["pairs_known"],
+                refused_fitting=f["infeasible_verdicts"]["fits"],
+                refused_not_fitting=f["infeasible_verdicts"]["does_not_fit"],
+            )
         counted = misses.setdefault(row, {})
         for reason, count in f.get("reasons", {}).items():
             if reason != "ok":
@@ -166,20 +176,30 @@ def generalisation_table(results_dir: Path) -> str:
                 counted[key] = counted.get(key, 0) + count
     if not any(objects != "in-family" for _, objects in cells):
         return ""
-    lines = ["| task | objects | upright | arbitrary | misses (setting, reason: count) |", "|---|---|---|---|---|"]
+    lines = [
+        "| task | objects | upright | arbitrary | upright, pairs that fit | infeasible verdicts (fit / do not) | misses (setting, reason: count) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for (task, objects), by_setting in sorted(cells.items(), key=lambda kv: (kv[0][0], kv[0][1] != "in-family", kv[0][1])):
         rates = [
             f"{_percent(by_setting[s]['success_rate'])} ({by_setting[s]['trials']})" if s in by_setting else ""
             for s in ("upright", "arbitrary")
         ]
         reasons = ", ".join(f"{k}: {n}" for k, n in sorted(misses.get((task, objects), {}).items(), key=lambda kv: -kv[1]))
-        lines.append(f"| {task} | {objects} | {rates[0]} | {rates[1]} | {reasons} |")
+        fit = fits.get((task, objects))
+        fitting = f"{_percent(fit['ok'] / fit['fit'])} ({fit['fit']} of {fit['known']})" if fit and fit["fit"] else ""
+        refused = f"{fit['refused_fitting']} / {fit['refused_not_fitting']} of {fit['known'] - fit['fit']}" if fit else ""
+        lines.append(f"| {task} | {objects} | {rates[0]} | {rates[1]} | {fitting} | {refused} | {reasons} |")
     return (
         "\n## Generalisation: beyond the objects the models were trained on\n\nThe full solver's success in % "
         "(trials) on in-family test instances, on the R-NDF paper's rack sets (`rndf eval --objects "
         "rack=paper:easy|paper:medium|paper:hard`, test ids its models never saw) and on the real scanned meshes "
         "in assets/real-meshes; the misses by the judge's first failed check (`failed` lists them, `INFEASIBLE` is "
-        "the solver saying no hang can fit).\n\n" + "\n".join(lines) + "\n"
+        "the solver saying no hang can fit). A pair fits when some peg of the rack is thinner than the largest "
+        "circle in the mug's handle hole, from the generator's exact geometry (`rndf_harness.fit`): the paper's pegs "
+        "are up to 25 mm thick, our handles' holes 12-31 mm, so some drawn pairs cannot hang at all; the infeasible verdicts are the solver's refusals on pairs that fit and on pairs that do not.\n\n"
+        + "\n".join(lines)
+        + "\n"
     )
 
 

@@ -131,3 +131,20 @@ def test_pick_and_place_records_get_one_row_each_with_their_seeds_objects_and_mi
     assert lines[0].startswith("| mug_on_rack | in-family | 100-109 | 2026-12-23 | 80 (10) | 10/10")
     assert "place blocked: 1, failed: hanging: 1 | 90 |" in lines[0]
     assert lines[1].startswith("| mug_on_rack | real objects | 0-9 | 2026-12-23 | 90 (10)") and lines[1].endswith("| 85 |")
+
+
+def test_the_generalisation_table_gives_success_over_the_pairs_that_fit_and_the_refusals_on_each(tmp_path):
+    _cell(tmp_path, "success_m", task="mug_on_rack", success_rate=0.9)
+    fitting = {"pairs_that_fit": 7, "pairs_known": 10, "success_rate_where_it_fits": 5 / 7}
+    _cell(
+        tmp_path,
+        "success_p",
+        task="mug_on_rack",
+        success_rate=0.5,
+        objects="rack=paper:easy",
+        infeasible_verdicts={"fits": 1, "does_not_fit": 2},
+        **fitting,
+    )
+    row = next(line for line in render(tmp_path).splitlines() if line.startswith("| mug_on_rack | rack=paper:easy"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[2:6] == ["50 (10)", "", "71.4 (7 of 10)", "1 / 2 of 3"]
