@@ -24,6 +24,11 @@ GOAL_IK_SEEDS = 16
 # a measured start may lie this far past a limit (a joint pushed there under load: one demo
 # episode's state after the carry was refused); it is planned from the nearest one within them
 START_LIMIT_SLACK_RAD = 0.02
+# a gripper change: the new width from one physics step after the arm stops, the arm held still
+# until the pause ends (the Franka Hand moves 0.1 m/s of width: a full 8 cm stroke in 0.8 s;
+# the simulated fingers, unlimited, in about 0.25 s)
+GRIPPER_COMMAND_S = 1 / 240
+GRIPPER_PAUSE_S = 0.5
 
 
 def _interpolate_pose(a: np.ndarray, b: np.ndarray, s: float) -> np.ndarray:
@@ -152,7 +157,10 @@ class PlannerCore:
         return self.driver(req)
 
     def _timed(self, path: list[np.ndarray], widths: list[float], speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Time each run of equal gripper width separately; a gripper change is a 0.5 s pause."""
+        """Time each run of equal gripper width separately; a gripper change is commanded as the
+        arm stops and held still for GRIPPER_PAUSE_S while the fingers move (commanded at the
+        pause's end, the fingers opened as the hand backed out of a release and dragged a bowl
+        off its mug, and closed as the lift began)."""
         times, positions, gripper = [np.zeros(1)], [path[0][None]], [np.array([widths[0]])]
         t0, start = 0.0, 0
         for k in range(1, len(path) + 1):
@@ -162,10 +170,10 @@ class PlannerCore:
                 positions.append(qs[1:])
                 gripper.append(np.full(max(len(ts) - 1, 0), widths[start]))
                 t0 += float(ts[-1])
-                if k < len(path):
-                    times.append(np.array([t0 + 0.5]))
-                    positions.append(path[k][None])
-                    gripper.append(np.array([widths[k]]))
-                    t0 += 0.5
+                if k < len(path):  # path[k] is path[k - 1] held: the arm stays while the gripper moves
+                    times.append(t0 + np.array([GRIPPER_COMMAND_S, GRIPPER_PAUSE_S]))
+                    positions.append(np.stack([path[k], path[k]]))
+                    gripper.append(np.array([widths[k], widths[k]]))
+                    t0 += GRIPPER_PAUSE_S
                 start = k
         return np.concatenate(times), np.concatenate(positions), np.concatenate(gripper)

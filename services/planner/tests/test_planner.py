@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from rndf_planner.config import PlannerConfig
-from rndf_planner.core import PlannerCore
+from rndf_planner.core import GRIPPER_PAUSE_S, PlannerCore
 from rndf_planner.kinematics import HOME
 from rndf_planner.planning import ACCELERATION_LIMIT, Scene
 from rndf_protocol import InvalidArgument, NotFound
@@ -99,6 +99,22 @@ def test_a_plan_that_starts_holding_keeps_the_gripper_closed_until_told(core):
     assert np.linalg.norm(tcp[opened] - place.matrix[:3, 3]) < 0.005, "it opened before reaching the place pose"
     with pytest.raises(InvalidArgument, match="gripper_start"):
         core.plan(PlanRequest(HOME, [pre], gripper_start=0.5))
+
+
+def test_the_arm_holds_still_while_the_gripper_moves(core):
+    """A release opens where the hand stopped and only then backs out: the width is commanded
+    as the arm stops and the arm stays for the whole pause (opening as it left, the fingers
+    dragged a bowl off its mug)."""
+    pre, place = _down(0.55, 0.1, 0.85), _down(0.55, 0.1, 0.78)
+    traj = core.plan(
+        PlanRequest(HOME, [pre, place, pre], linear=[False, True, True], gripper=[0.0, 0.08, 0.08], gripper_start=0.0)
+    ).trajectory
+    opened = int(np.argmax(traj.gripper > 0.0))
+    held = traj.times <= traj.times[opened - 1] + GRIPPER_PAUSE_S + 1e-9
+    moving = np.flatnonzero(~held)
+    assert traj.times[opened] - traj.times[opened - 1] <= 2 / 240, "the width must change as the arm stops"
+    np.testing.assert_allclose(traj.positions[held][opened - 1 :], traj.positions[opened - 1][None].repeat(held.sum() - opened + 1, 0))
+    assert len(moving) and np.abs(traj.positions[moving[-1]] - traj.positions[opened]).max() > 0.01, "it must then back out"
 
 
 def test_bad_requests(core):
