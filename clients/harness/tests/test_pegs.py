@@ -71,21 +71,6 @@ def test_a_peg_as_thick_as_the_papers_on_a_thick_post_is_found_with_its_radius()
         assert np.linalg.norm(v - (v @ found.axis) * found.axis) < 2e-3, "on the axis, not on the surface"
 
 
-def test_a_peg_seen_from_one_side_is_found_on_its_axis_with_its_radius():
-    """Cameras see a peg's near half: the line through those points' middle lies towards them
-    (by about 0.4 of the radius), and their spread understates the radius; the circle fitted
-    across the peg does neither."""
-    for peg_radius in (PEG_RADIUS, 0.0125):
-        A = _rack(0.02, peg_radius)
-        u, v = _across(_rise())
-        peg = np.linalg.norm(np.cross(A - PEG_ROOT, _rise()), axis=1) < peg_radius + 1e-4
-        seen = A[~peg | ((A - PEG_ROOT) @ v > 0)]  # the peg's half facing +v only
-        point, axis, radius = peg_line(seen, _ring(0.08, np.zeros(3), hole=peg_radius + 0.008))
-        off = point - PEG_ROOT
-        assert np.linalg.norm(off - (off @ _rise()) * _rise()) < 0.1 * peg_radius, peg_radius
-        assert abs(radius - peg_radius) < 0.1 * peg_radius, (radius, peg_radius)
-
-
 def test_no_peg_line_when_B_is_far_from_A():
     assert peg_line(_rack(), _ring(0.06, np.zeros(3)) + [0.0, 0.2, 0.0]) is None
 

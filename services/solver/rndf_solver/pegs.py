@@ -37,7 +37,6 @@ PEG_RADIUS_QUANTILE = 25
 PEG_REFIT_MARGIN_M = 0.003
 PEG_RADIUS_RANGE_M = (0.005, 0.03)  # a measured radius is kept within this (a few points, a blur)
 PEG_REFIT_HALF_LENGTH_M = 0.025  # along the axis, either side of where B is (more of a thick peg reaches the post)
-PEG_CIRCLE_BAND_M = 0.006  # the circle is fitted to points within this of the peg's surface (or twice its radius)
 THREAD_REACH_M = 0.009  # the most a place is moved across its peg, each way (a larger move can slip the handle off it)
 THREAD_COARSE_M = 0.003  # the cloud's point spacing; then 1 mm either side of the best
 THREAD_NEAR_M = 0.02  # B's points farther than this from A at the place do not set the least clearance
@@ -85,29 +84,7 @@ def peg_line(A: np.ndarray, B_placed: np.ndarray) -> PegLine | None:
     outward[2] = 0.0
     axis = axis if axis @ outward >= 0 else -axis
     thickness = float(np.clip(np.percentile(_radial(fitted, middle, axis), PEG_RADIUS_QUANTILE), *PEG_RADIUS_RANGE_M))
-    point = middle + ((centre - middle) @ axis) * axis
-    return _centred(A, PegLine(point, axis, thickness))
-
-
-def _centred(A: np.ndarray, peg: PegLine) -> PegLine:
-    """`peg` moved onto the axis of the circle fitted (Kasa) to A's points round it, across the
-    axis, with that circle's radius: the cameras see one side of a peg, and the line through the
-    points' middle lay 2.3-2.5 mm off the axis towards them (median, p90 3.3-6.1 mm) with the
-    thickness 1.8 mm short; fitted, 0.9-1.1 mm off (p90 1.3-2.4) and 0.1-0.4 mm over (on
-    rendered train racks of every family). Unchanged where too few points are round it."""
-    point, axis, radius = peg
-    u = np.cross(axis, [0.0, 0.0, 1.0] if abs(axis[2]) < 0.9 else [1.0, 0.0, 0.0])
-    u /= np.linalg.norm(u)
-    v = np.cross(axis, u)
-    offset = A - point
-    near = (np.abs(offset @ axis) < PEG_REFIT_HALF_LENGTH_M) & (_radial(A, point, axis) < max(2 * radius, radius + PEG_CIRCLE_BAND_M))
-    across = np.stack([offset[near] @ u, offset[near] @ v], 1)
-    if len(across) < 8:
-        return peg
-    # x^2 + y^2 = 2 a x + 2 b y + k
-    (a, b, k), *_ = np.linalg.lstsq(np.column_stack([2 * across, np.ones(len(across))]), (across**2).sum(1), rcond=None)
-    fitted = float(np.sqrt(max(k + a * a + b * b, 0.0)))
-    return PegLine(point + a * u + b * v, axis, float(np.clip(fitted, *PEG_RADIUS_RANGE_M)))
+    return PegLine(middle + ((centre - middle) @ axis) * axis, axis, thickness)
 
 
 def _radial(points: np.ndarray, point: np.ndarray, axis: np.ndarray) -> np.ndarray:
