@@ -25,6 +25,7 @@ from rndf_sim.objects import CONVEX_PARTS_VERSION, ObjectInstance
 TABLE_HEIGHT = 0.625  # top of pybullet_data's table/table.urdf
 ARM_JOINTS = list(range(7))
 FINGER_JOINTS = [9, 10]
+GRIP_FORCE_N = 70.0  # the Franka Hand's continuous grasping force (`World._command`)
 HAND_LINKS = (8, 9, 10)  # panda_hand and its fingers: what a wrist force sensor carries
 FOREARM_END = 6  # links below this (panda_link1-6) are the arm proper: the hand touching one is a self-collision
 TCP_LINK = 11  # panda_grasptarget: between the fingertips, z approach, y closing
@@ -320,8 +321,15 @@ class World:
             forces=[87.0] * 4 + [50.0] * 3,
             physicsClientId=self.client,
         )
+        # the fingers squeeze with the Franka Hand's continuous grasping force, 70 N: at 40 N, mugs
+        # held by the rim pivoted 15-46 deg between the fingertips as the hand turned them to hang
         pb.setJointMotorControlArray(
-            self.robot, FINGER_JOINTS, pb.POSITION_CONTROL, targetPositions=[width / 2] * 2, forces=[40.0] * 2, physicsClientId=self.client
+            self.robot,
+            FINGER_JOINTS,
+            pb.POSITION_CONTROL,
+            targetPositions=[width / 2] * 2,
+            forces=[GRIP_FORCE_N] * 2,
+            physicsClientId=self.client,
         )
 
     def joint_state(self) -> tuple[np.ndarray, float]:
