@@ -4,8 +4,10 @@ on the objects' surfaces and match the raycaster that makes the training clouds.
 from __future__ import annotations
 
 import numpy as np
+import pybullet as pb
 import pytest
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from rndf_protocol import InvalidArgument
 from rndf_protocol.messages import CaptureRequest, ObjectSpec, Pose, ResetRequest
@@ -225,3 +227,41 @@ def test_only_what_both_fingers_touch_is_held():
     touching += [(0, robot, robot, 9), (0, robot, robot, 10), (0, robot, table, 9), (0, robot, table, 10)]
     assert _held(touching, lambda body: body != table) == {mug}
     assert _held([(0, robot, rack, 10)], lambda body: True) == set()
+
+
+def test_a_mug_held_by_its_rim_stays_put_in_the_fingers_as_the_hand_turns_it():
+    """Five test mugs, each held across its wall at the side of its rim (the handle a quarter
+    turn away) and turned 75 deg about the line through the fingers, as a hang turns them: on
+    average they turn under 2.5 deg in the fingers (4.5 at 40 N of grip)."""
+    world = World()
+    try:
+        q = np.array(HOME)
+        q[6] -= np.pi  # the hand turned half round: its fingers close along joint 6's axis
+        world.reset_robot(q, 0.08)
+        T = world.tcp_pose()
+        closing = T[:3, 1] / np.linalg.norm(T[:3, 1])
+        turned = []
+        for mug_id in range(1000, 1005):
+            mug = make_object("mug", mug_id)
+            height = mug.mesh.bounds[1, 2]
+            rim = mug.mesh.vertices[(mug.mesh.vertices[:, 2] > height - 0.003) & (mug.mesh.vertices[:, 0] < 0)]
+            radii = np.linalg.norm(rim[:, :2], axis=1)
+            handle = np.cross([0.0, 0.0, 1.0], closing)  # the mug's +x, across the closing line
+            T_mug = np.eye(4)
+            T_mug[:3, :3] = np.column_stack([handle, np.cross([0.0, 0.0, 1.0], handle), [0.0, 0.0, 1.0]])
+            T_mug[:3, 3] = T[:3, 3] + closing * 0.5 * (radii.min() + radii.max()) - [0.0, 0.0, height - 0.015]
+            world.reset_robot(q, 0.08)
+            world.add_object("B", mug, T_mug)
+            pb.setGravity(0, 0, 0, physicsClientId=world.client)  # held where it is while the fingers close
+            world.follow(np.array([0.0, 0.5]), np.stack([q, q]), np.zeros(2), settle_s=0.5)
+            pb.setGravity(0, 0, -9.81, physicsClientId=world.client)
+            held = np.linalg.inv(world.tcp_pose()) @ world.pose("B")
+            tilted = q.copy()
+            tilted[5] += np.radians(75)
+            world.follow(np.array([0.0, 0.5, 2.5]), np.stack([q, q, tilted]), np.zeros(3), settle_s=0.5)
+            now = np.linalg.inv(world.tcp_pose()) @ world.pose("B")
+            turned.append(np.degrees(Rotation.from_matrix(now[:3, :3] @ held[:3, :3].T).magnitude()))
+            world.remove("B")
+        assert np.mean(turned) < 2.5, turned
+    finally:
+        world.close()
