@@ -413,6 +413,33 @@ HANG_TRIES = 4
 HANG_ARRIVED_M = 0.015
 
 
+# the fingers opened this far (of the 80 mm commanded) have let B go
+RELEASED_M = 0.07
+
+
+def _let_go(session, plan: PlanReply, obstacles: np.ndarray, timeout: float) -> None:
+    """A motion that opens the hand on B and backs it out. Held up after the fingers opened (B,
+    swinging into its hang, fell against the hand and wedged it), the open hand backs away again
+    from where it stopped, straight up or back along its own axis: B is judged where it came to
+    rest once the hand is clear of it. Still held up: `Blocked`."""
+    done = call(session, keys.verb("planner", "execute"), ExecuteRequest(plan.trajectory, 0.0), ExecuteReply, timeout * 3)
+    if done.ok:
+        return
+    state = call(session, keys.verb("sim", "robot_state"), RobotStateRequest(), RobotStateReply, timeout)
+    if state.gripper_width < RELEASED_M or done.tool_pose is None:
+        raise Blocked(done.message)
+    hand = done.tool_pose.matrix
+    for away in (np.array([0.0, 0.0, 1.0]), -hand[:3, 2]):
+        try:
+            request = PlanRequest(done.final_positions, [_offset(hand, away * APPROACH_M)], obstacles, [True], [0.08], gripper_start=0.08)
+            retreat = call(session, keys.verb("planner", "plan"), request, PlanReply, timeout)
+        except NotFound:
+            continue
+        if call(session, keys.verb("planner", "execute"), ExecuteRequest(retreat.trajectory, 0.0), ExecuteReply, timeout * 3).ok:
+            return
+    raise Blocked(done.message)
+
+
 def insert_request(start: np.ndarray, place: np.ndarray, approach: np.ndarray, carried: np.ndarray, obstacles: np.ndarray) -> PlanRequest:
     """Holding B, straight to the pre-place (from the pre-place, or from a stop near it), then
     straight in along `approach`."""
@@ -489,7 +516,7 @@ def hang(
         release = call(
             session, keys.verb("planner", "plan"), PlanRequest(q, [Pose(hand)], A, [True], [0.08], gripper_start=0.0), PlanReply, timeout
         )
-    _execute(session, release, timeout)
+    _let_go(session, release, A, timeout)
     return used
 
 
@@ -590,7 +617,7 @@ def carry_and_place(ep: Episode, session, plan: PickAndPlace, clouds: dict, time
         except NotFound:
             pass  # out of the arm's straight reach: the place as planned
         ep.in_hand["corrected"] = final is not plan.place
-    ep.run("place", lambda: _execute(session, final, timeout))
+    ep.run("place", lambda: _let_go(session, final, clouds["A"], timeout))
 
 
 def run_episode(
