@@ -61,6 +61,10 @@ class Blocked(Exception):
     """A motion the robot could not complete (held up by a contact): an outcome of the episode,
     with its stage, not an error of rndf's."""
 
+    def __init__(self, message: str, reply: ExecuteReply | None = None) -> None:
+        super().__init__(message)
+        self.reply = reply  # the robot driver's word on the held-up motion: where the arm stopped
+
 
 class Dropped(Exception):
     """B no longer in the hand: an outcome of the episode (the grasp slipped), not an error."""
@@ -396,7 +400,7 @@ def seen_place(T_B: np.ndarray, motion: np.ndarray, hand: np.ndarray) -> np.ndar
 def _execute(session, plan: PlanReply, timeout: float, stop_force_n: float = 0.0) -> ExecuteReply:
     done = call(session, keys.verb("planner", "execute"), ExecuteRequest(plan.trajectory, stop_force_n), ExecuteReply, timeout * 3)
     if not done.ok:
-        raise Blocked(done.message)
+        raise Blocked(done.message, done)
     return done
 
 
@@ -422,22 +426,24 @@ def _let_go(session, plan: PlanReply, obstacles: np.ndarray, timeout: float) -> 
     swinging into its hang, fell against the hand and wedged it), the open hand backs away again
     from where it stopped, straight up or back along its own axis: B is judged where it came to
     rest once the hand is clear of it. Still held up: `Blocked`."""
-    done = call(session, keys.verb("planner", "execute"), ExecuteRequest(plan.trajectory, 0.0), ExecuteReply, timeout * 3)
-    if done.ok:
+    try:
+        _execute(session, plan, timeout)
         return
+    except Blocked as exc:
+        held_up = exc
     state = call(session, keys.verb("sim", "robot_state"), RobotStateRequest(), RobotStateReply, timeout)
-    if state.gripper_width < RELEASED_M or done.tool_pose is None:
-        raise Blocked(done.message)
-    hand = done.tool_pose.matrix
+    stopped = held_up.reply
+    if state.gripper_width < RELEASED_M or stopped is None or stopped.tool_pose is None:
+        raise held_up
+    hand = stopped.tool_pose.matrix
     for away in (np.array([0.0, 0.0, 1.0]), -hand[:3, 2]):
+        request = PlanRequest(stopped.final_positions, [_offset(hand, away * APPROACH_M)], obstacles, [True], [0.08], gripper_start=0.08)
         try:
-            request = PlanRequest(done.final_positions, [_offset(hand, away * APPROACH_M)], obstacles, [True], [0.08], gripper_start=0.08)
-            retreat = call(session, keys.verb("planner", "plan"), request, PlanReply, timeout)
-        except NotFound:
-            continue
-        if call(session, keys.verb("planner", "execute"), ExecuteRequest(retreat.trajectory, 0.0), ExecuteReply, timeout * 3).ok:
+            _execute(session, call(session, keys.verb("planner", "plan"), request, PlanReply, timeout), timeout)
             return
-    raise Blocked(done.message)
+        except (NotFound, Blocked):
+            continue
+    raise held_up
 
 
 def insert_request(start: np.ndarray, place: np.ndarray, approach: np.ndarray, carried: np.ndarray, obstacles: np.ndarray) -> PlanRequest:
