@@ -436,8 +436,8 @@ def _let_go(session, plan: PlanReply, obstacles: np.ndarray, timeout: float) -> 
     if state.gripper_width < RELEASED_M or stopped is None or stopped.tool_pose is None:
         raise held_up
     hand = stopped.tool_pose.matrix
-    for away in (np.array([0.0, 0.0, 1.0]), -hand[:3, 2]):
-        request = PlanRequest(stopped.final_positions, [_offset(hand, away * APPROACH_M)], obstacles, [True], [0.08], gripper_start=0.08)
+    for away in (_offset(hand, np.array([0.0, 0.0, APPROACH_M])), _out_of_grasp(hand)):
+        request = PlanRequest(stopped.final_positions, [away], obstacles, [True], [0.08], gripper_start=0.08)
         try:
             _execute(session, call(session, keys.verb("planner", "plan"), request, PlanReply, timeout), timeout)
             return
