@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from rndf_harness.fit import hang_fits
+from rndf_harness.fit import hang_fits, stand_fits
 from rndf_protocol import RndfError
 from rndf_protocol.messages import Demo, SolveReply, SolveRequest, transform_points
 from rndf_sim.objects import SPLITS, ObjectInstance, make_object
@@ -114,6 +114,8 @@ def run_trials(
             outcome = {"trial": k, "A": A.name, "B": B.name}
             if rel.hangs_on_peg:
                 outcome["fits"] = hang_fits(A, B)
+            elif rel.keypoint_A == "floor_centre":
+                outcome["fits"] = stand_fits(A, B)
             try:
                 reply = solve(SolveRequest(task, clouds))
             except RndfError as exc:

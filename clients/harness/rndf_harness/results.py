@@ -111,7 +111,7 @@ def success_cells(results_dir: Path) -> dict[tuple[str, str], dict[str, dict]]:
     cells: dict[tuple[str, str], dict[str, dict]] = {}
     for path in sorted(results_dir.glob("success_*.json")):
         f = json.loads(path.read_text())["figures"]
-        if f.get("keypoint_noise", 0.0):  # the noise curve has its own table and plot
+        if f.get("keypoint_noise", 0.0) or not beside_the_paper(f.get("objects", "procedural")):  # own tables
             continue
         column = f.get("method", "rndf") + ("" if f.get("ablation", "none") == "none" else f" {f['ablation']}")
         if f.get("cameras", 4) != 4:
@@ -123,19 +123,34 @@ def success_cells(results_dir: Path) -> dict[tuple[str, str], dict[str, dict]]:
     return cells
 
 
-def object_set(objects: str) -> str:
-    """A record's `objects` as a column name: "in-family", a procedural family's set (e.g.
-    "rack=paper:hard"), or "real objects" for meshes from folders."""
+def _sources(objects: str) -> tuple[list[str], list[str]]:
+    """A record's `objects` split into its procedural families ("rack=paper:hard") and the
+    categories it gave as mesh folders."""
     from rndf_sim.objects import CATEGORIES, families
 
+    named, real = [], []
+    for item in objects.split():
+        category, _, source = item.partition("=")
+        if category in CATEGORIES and source in families(category):
+            named.append(item)
+        else:
+            real.append(category)
+    return named, real
+
+
+def object_set(objects: str) -> str:
+    """A record's `objects` as a column name: "in-family", a procedural family's set (e.g.
+    "rack=paper:hard"), and "real <categories>" for the categories given as mesh folders."""
     if objects == "procedural":
         return "in-family"
-    named = [
-        item
-        for item in objects.split()
-        if item.partition("=")[0] in CATEGORIES and item.partition("=")[2] in families(item.partition("=")[0])
-    ]
-    return " ".join(named) if named else "real objects"
+    named, real = _sources(objects)
+    return " ".join(named + ([f"real {' and '.join(sorted(real))}"] if real else []))
+
+
+def beside_the_paper(objects: str) -> bool:
+    """Whether a record's object set has a column in the success table: ours, the paper's own
+    rack sets, real meshes; the other families are in the generalisation table only."""
+    return objects == "procedural" or all(item.startswith("rack=paper:") for item in _sources(objects)[0])
 
 
 def _miss(reason: str) -> str:
@@ -245,7 +260,7 @@ def pick_and_place_table(results_dir: Path) -> str:
             f"{_percent(f['success_rate'])} ({f['episodes']})",
             *[f.get(f"{stage}_ok", "") for stage in stages],
             ", ".join(f"{k}: {n}" for k, n in misses.most_common()),
-            str(DEMO_TARGET_REAL if kind == "real objects" else DEMO_TARGET.get(f["task"], "")),
+            str(DEMO_TARGET_REAL if kind.startswith("real") else DEMO_TARGET.get(f["task"], "")),
         ]
         rows.append(((f["task"], kind != "in-family", kind, seed), cells))
     head = ["task", "objects", "seeds", "measured", "success", *stages, "misses", "target"]

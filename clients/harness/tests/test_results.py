@@ -130,7 +130,7 @@ def test_pick_and_place_records_get_one_row_each_with_their_seeds_objects_and_mi
     lines = [line for line in render(tmp_path).splitlines() if line.startswith("| mug_on_rack |")]
     assert lines[0].startswith("| mug_on_rack | in-family | 100-109 | 2026-12-23 | 80 (10) | 10/10")
     assert "place blocked: 1, failed: hanging: 1 | 90 |" in lines[0]
-    assert lines[1].startswith("| mug_on_rack | real objects | 0-9 | 2026-12-23 | 90 (10)") and lines[1].endswith("| 85 |")
+    assert lines[1].startswith("| mug_on_rack | real mug | 0-9 | 2026-12-23 | 90 (10)") and lines[1].endswith("| 85 |")
 
 
 def test_the_generalisation_table_gives_success_over_the_pairs_that_fit_and_the_refusals_on_each(tmp_path):
@@ -148,3 +148,15 @@ def test_the_generalisation_table_gives_success_over_the_pairs_that_fit_and_the_
     row = next(line for line in render(tmp_path).splitlines() if line.startswith("| mug_on_rack | rack=paper:easy"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[2:6] == ["50 (10)", "", "71.4 (7 of 10)", "1 / 2 of 3"]
+
+
+def test_other_families_have_rows_in_the_generalisation_table_only_and_real_meshes_are_named_by_category(tmp_path):
+    _cell(tmp_path, "success_ours", task="bottle_in_container", success_rate=0.99)
+    _cell(tmp_path, "success_pen", task="bottle_in_container", success_rate=0.5, objects="container=pen_holder")
+    _cell(tmp_path, "success_real", task="bottle_in_container", success_rate=0.8, objects="container=assets/real-meshes/container")
+    text = render(tmp_path)
+    header = next(line for line in text.splitlines() if line.startswith("| task | setting"))
+    assert "pen_holder" not in header and "rndf real container (ours)" in header
+    rows = [line for line in text.splitlines() if line.startswith("| bottle_in_container | ")]
+    assert any(line.startswith("| bottle_in_container | container=pen_holder | 50 (10)") for line in rows)
+    assert any(line.startswith("| bottle_in_container | real container | 80 (10)") for line in rows)

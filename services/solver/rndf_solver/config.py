@@ -14,6 +14,8 @@ class SolverConfig(ServiceConfig):
     # square a hang's handle hole onto the peg it is by (SolveConfig.seat_hangs); false: the
     # poses as R-NDF localised and refined them
     seat_hangs: bool = True
+    # stand B on a container's floor, upright and clear of its walls (SolveConfig.stand_rests)
+    stand_rests: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()

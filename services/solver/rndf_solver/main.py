@@ -34,7 +34,10 @@ def main(argv: list[str] | None = None) -> None:
     runtime.declare_queryable(keys.PLACE_POSE, latest)
 
     core = SolverCore(
-        ZenohDescriptor(runtime.session, cfg.descriptor_timeout_s), Path(cfg.task_dir), publish, SolveConfig(seat_hangs=cfg.seat_hangs)
+        ZenohDescriptor(runtime.session, cfg.descriptor_timeout_s),
+        Path(cfg.task_dir),
+        publish,
+        SolveConfig(seat_hangs=cfg.seat_hangs, stand_rests=cfg.stand_rests),
     )
     runtime.serve("solve", SolveRequest, core.solve)
     runtime.serve("teach", TeachRequest, core.teach)

@@ -65,7 +65,7 @@ def peg_line(A: np.ndarray, B_placed: np.ndarray) -> PegLine | None:
         local = A[np.linalg.norm(A - centre, axis=1) < ball]
         if len(local) < 8:
             return None
-        middle, axis, elongation = _main_axis(local)
+        middle, axis, elongation = main_axis(local)
         if elongation >= elongated:
             break
     else:
@@ -78,7 +78,7 @@ def peg_line(A: np.ndarray, B_placed: np.ndarray) -> PegLine | None:
         if len(on_peg) < 8:
             break
         fitted = on_peg
-        middle, refit, _ = _main_axis(on_peg)
+        middle, refit, _ = main_axis(on_peg)
         axis = refit if refit @ axis >= 0 else -refit
     outward = centre - A.mean(0)
     outward[2] = 0.0
@@ -93,7 +93,7 @@ def _radial(points: np.ndarray, point: np.ndarray, axis: np.ndarray) -> np.ndarr
     return np.linalg.norm(offset - (offset @ axis)[:, None] * axis, axis=1)
 
 
-def _main_axis(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+def main_axis(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     middle = points.mean(0)
     values, vectors = np.linalg.eigh(np.cov((points - middle).T))
     return middle, vectors[:, 2], float(values[2] / max(values[1], 1e-12))

@@ -18,7 +18,10 @@ and ranked by it, those close to stage B's best loss first and those that put B 
 A's SDF) after all the others. Last, for a task whose demos hang B by its handle on a peg of A
 (`CompiledTask.hangs`, found when taught), every candidate that puts the handle's hole by a peg
 is squared onto it (hole along the peg, its centre on the peg's axis; `rndf_solver.pegs`), and
-those squared clear of the rest of A, then those squared at all, are ranked first.
+those squared clear of the rest of A, then those squared at all, are ranked first. For a task
+whose demos rest B inside A (`CompiledTask.rests_in`), the task frames on an A that rests on its
+base are turned upright first, and the candidates are stood on A's floor clear of its walls
+(`rndf_solver.floors`); where none stands, the solve says no feasible placement.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ from rndf_protocol.messages import (
     transform_points,
 )
 from rndf_solver.backend import DescriptorBackend
+from rndf_solver.floors import Stand, rests_in, stood_in, upright_frame, upright_in
 from rndf_solver.pegs import SEAT_POST_TILT_DEG, handle_hole, squared_on_peg
 from rndf_solver.taskfile import CompiledTask
 
@@ -95,6 +99,10 @@ class SolveConfig:
     # racks' pegs went through the mug's wall (docs/DESIGN.md "Solver"); off: the solutions as
     # localised and refined
     seat_hangs: bool = True
+    # for a task that rests B inside A (`CompiledTask.rests_in`), every solution is stood on A's
+    # floor clear of its walls (`floors.stood_in`): solved alone, 55 in 100 bottles in boxes with
+    # dividers went through a divider or sat on it (docs/DESIGN.md "Solver"); off: as refined
+    stand_rests: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -187,6 +195,14 @@ def hangs_in_demos(demos: list[Demo]) -> bool:
     return 2 * hung > len(demos)
 
 
+def rests_in_demos(demos: list[Demo]) -> tuple[bool, bool]:
+    """Whether B rests inside A in most demos (`floors.rests_in`: 10/10 of the shipped bottle
+    demos, 0/10 of the bowls' and the mugs'), and whether, so resting, it stands upright in most."""
+    resting = [d for d in demos if rests_in(d.T_B.matrix, d.cloud_A, d.cloud_B)]
+    upright = sum(upright_in(d.T_B.matrix, d.cloud_B) for d in resting)
+    return 2 * len(resting) > len(demos), bool(2 * upright > len(resting))
+
+
 def teach(
     name: str, categories: dict[str, str], demos: list[Demo], backend: DescriptorBackend, cfg: TeachConfig = TeachConfig()
 ) -> CompiledTask:
@@ -230,6 +246,7 @@ def teach(
         name, dict(categories), X, X_A, target_A, target_B, pair_version(version_A, described_B[0][1]), time.time(), len(demos)
     )
     task.hangs = hangs_in_demos(demos)
+    task.rests_in, task.upright = (False, False) if task.hangs else rests_in_demos(demos)
     if cfg.energy:
         fitted = backend.train_energy(EnergyTrainRequest(cat_A, cat_B, demos, cfg.energy_steps, cfg.seed))
         task.energy, task.energy_hidden, task.energy_figures = fitted.parameters, fitted.hidden, fitted.figures
@@ -274,6 +291,8 @@ def solve(
         # candidates (a mug's rim frame found upside down at its base scores close to the right
         # one on descriptors)
         frames = _distinct(stage_A.poses, cfg.frame_hypotheses if refine else 1)
+        if task.rests_in and cfg.stand_rests:
+            frames = [upright_frame(F, clouds["A"]) for F in frames]
     else:
         frames = [place_frame]
     stage_B, timings["stage_B_s"] = pending_B.result()
@@ -321,6 +340,38 @@ def solve(
         frame_of = frame_of[first] if frame_of is not None else None
         scores["squared_on_peg"] = float(seat_rank[first[0]] < 2)
         scores["seat_clear"] = float(seat_rank[first[0]] == 0)
+    elif has_A and task.rests_in and cfg.stand_rests:
+        # candidates stood on A's floor in their order until `solutions` stand; those that stand
+        # go first. Under one frame (one up) stood candidates differ only by a turn about up,
+        # which the search tries, so one that stands nowhere rules out the rest of its frame
+        start = time.perf_counter()
+        stands: list[Stand | None] = [None] * len(candidates)
+        nowhere: set[tuple[float, ...]] = set()
+        for k, T in enumerate(candidates):
+            up = np.array([0.0, 0.0, 1.0]) if frame_of is None else frame_of[k][:3, 2]
+            if tuple(np.round(up, 6)) in nowhere:
+                continue
+            stands[k] = stood_in(T, clouds["A"], clouds["B"], up, task.upright)
+            if stands[k] is None:
+                nowhere.add(tuple(np.round(up, 6)))
+            elif sum(s is not None for s in stands) == cfg.solutions:
+                break
+        if not any(stands):
+            centred = clouds["B"] - clouds["B"].mean(0)
+            spans = np.sort(np.ptp(centred @ np.linalg.eigh(np.cov(centred.T))[1], axis=0))  # along B's main axes
+            raise Infeasible(
+                f"no feasible placement: B ({spans[0] * 1e3:.0f} x {spans[1] * 1e3:.0f} mm across as seen) stands on "
+                "no floor of A clear of its walls, turned as solved or about A's up"
+            )
+        timings["stand_s"] = time.perf_counter() - start
+        first = np.argsort([s is None for s in stands], kind="stable")
+        candidates = np.stack([T if s is None else s.T_B for T, s in zip(candidates, stands, strict=True)])[first]
+        ranking = ranking[first]
+        penetration = penetration[first] if penetration is not None else None
+        frame_of = frame_of[first] if frame_of is not None else None
+        scores["stood_on_floor"] = 1.0
+        scores["stand_clearance_mm"] = stands[first[0]].clearance * 1e3
+        scores["stand_shift_mm"] = stands[first[0]].shift * 1e3
     if refine:
         scores["energy"] = float(ranking[0])
         if penetration is not None:

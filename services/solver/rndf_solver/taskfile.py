@@ -41,6 +41,10 @@ class CompiledTask:
     # B hangs by its handle's hole on a peg of A in most demos: the solver seats its solutions
     # (`rndf_solver.pegs`), and only then looks for the hole (0.15 s of a bowl's solve otherwise)
     hangs: bool = False
+    # B rests inside A in most demos (a bottle in a box), `upright`: with its main axis vertical;
+    # the solver stands its solutions on A's floor (`rndf_solver.floors`)
+    rests_in: bool = False
+    upright: bool = False
 
     @property
     def version(self) -> str:
@@ -52,7 +56,9 @@ class CompiledTask:
         for arr in (self.query_points, self.frame_points, self.target_A, self.target_B, self.energy):
             h.update(np.ascontiguousarray(arr, np.float32).tobytes())
         meta = [self.name, self.categories, self.model_version, self.energy_hidden]
-        h.update(json.dumps(meta + ["hangs"] if self.hangs else meta).encode())  # a task taught before the flag keeps its sum
+        # a task taught before a flag existed, or without it, keeps its sum
+        flags = [name for name in ("hangs", "rests_in", "upright") if getattr(self, name)]
+        h.update(json.dumps(meta + flags if flags else meta).encode())
         return h.hexdigest()
 
 
@@ -68,6 +74,8 @@ def save_task(task: CompiledTask, directory: Path) -> Path:
         "energy_hidden": task.energy_hidden,
         "energy_figures": task.energy_figures,
         "hangs": task.hangs,
+        "rests_in": task.rests_in,
+        "upright": task.upright,
         "sha256": task.checksum,
     }
     buf = io.BytesIO()
@@ -105,6 +113,8 @@ def load_task(path: Path) -> CompiledTask:
                 header["energy_hidden"],
                 header["energy_figures"],
                 bool(header.get("hangs", False)),
+                bool(header.get("rests_in", False)),
+                bool(header.get("upright", False)),
             )
     except (OSError, KeyError, ValueError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
         raise InvalidArgument(f"task file {path} is corrupted or not a task ({type(exc).__name__}); re-teach it") from None
