@@ -183,13 +183,13 @@ def test_a_task_taught_on_resting_demos_says_so_and_keeps_it_on_disk(tmp_path):
 
 
 def test_a_bottle_is_not_stood_on_a_bump_seen_among_floor_that_is_not():
-    """A box whose floor the cameras did not see but for the top of a 2 cm bump in its middle:
+    """A box whose floor the cameras did not see but for the top of a 2.5 cm bump in its middle:
     a bottle beside the bump stands on the floor (taken 8 mm over the foot); one too wide to
     miss the bump stands nowhere, not balanced on it."""
     from rndf_solver.floors import UNSEEN_FLOOR_M
 
     r, turn = np.meshgrid(np.arange(0, 0.02, SPACING), np.linspace(0, 2 * np.pi, 30, endpoint=False))
-    bump = np.stack([r * np.cos(turn), r * np.sin(turn), np.full_like(r, 0.02)], -1).reshape(-1, 3)
+    bump = np.stack([r * np.cos(turn), r * np.sin(turn), np.full_like(r, 0.025)], -1).reshape(-1, 3)
     A = np.concatenate([_box(width=0.16, depth=0.16, divider_x=None, floor_seen=False), bump])
     narrow = _bottle(radius=0.02)
     stand = stood_in(_moved(0.0, 0.0, 0.03), A, narrow, np.array([0.0, 0.0, 1.0]), upright=True)

@@ -30,10 +30,14 @@ from rndf_protocol.messages import transform_points
 from rndf_solver.pegs import main_axis
 
 GRID_M = 0.004  # the height map's cell
+FINE_GRID_M = 0.002  # and the last search's, at no clearance: a tight fit the coarse cells hide (4x the cells)
 # B's footprint kept this far from A's walls, the widest that leaves a place; a point counts for
 # its whole GRID_M cell, so 0 still keeps B's cells off every cell with a wall in it
 CLEARANCES_M = (0.012, 0.006, 0.003, 0.0)
 FLOOR_BAND_M = 0.006  # supports within this of the lowest one are the floor (a divider's top is 4-10 cm above it)
+# the floor under B's body is flat when A's points there span no more than this: a frame 6 deg off
+# A's floor makes 7 mm of a 7 cm footprint (4 of 100 tumbled boxes refused at 6 mm), a bump 2 cm
+FLAT_SPREAD_M = 0.012
 DROP_M = 0.003  # B's lowest point set this far above the floor it stands on
 UNSEEN_FLOOR_M = 0.008  # a floor not seen is this far over A's foot (the generator's walls and floors are 3-8 mm)
 # B's main axis is trusted only on a body this much longer than wide (variance ratio): a squat
@@ -143,24 +147,25 @@ def _nearest_on_floor(on_floor: np.ndarray, allowed: np.ndarray, distance: np.nd
 def _flat(under: np.ndarray, top: np.ndarray, unseen_floor: float) -> np.ndarray:
     """Whether the floor under B's body is flat, for each place: `under` the heights of the
     cells under the body there (stacked last, -inf where nothing is seen), `top` the highest of
-    A's points under its footprint. Flat: those seen all within FLOOR_BAND_M of it and, where
+    A's points under its footprint. Flat: those seen all near it and, where
     part is not seen, no higher than a floor not seen is taken to be (the top of a bump in the
-    floor, seen among floor that is not, tipped 10 of 20 bottles over in the real box)."""
+    floor, seen among floor that is not, tipped 10 of 20 bottles over in the real box); both by
+    FLAT_SPREAD_M."""
     seen = ~np.isinf(under)
     lowest = np.where(seen, under, np.inf).min(-1)
-    level = (top - lowest <= FLOOR_BAND_M) & (seen.all(-1) | (top <= unseen_floor + FLOOR_BAND_M))
+    level = (top - lowest <= FLAT_SPREAD_M) & (seen.all(-1) | (top <= unseen_floor + FLAT_SPREAD_M))
     return ~seen.any(-1) | level
 
 
-def _stood_on_map(T: np.ndarray, A: np.ndarray, B: np.ndarray, tries: list[tuple[float, float]]) -> Stand | None:
-    """`stood_in`'s search on a height map of `A` (in the frame where up is z), for each
-    (clearance, turn about up in degrees) of `tries` in turn."""
+def _stood_on_map(T: np.ndarray, A: np.ndarray, B: np.ndarray, tries: list[tuple[float, float]], grid: float) -> Stand | None:
+    """`stood_in`'s search on a height map of `A` (in the frame where up is z) with cells of
+    `grid`, for each (clearance, turn about up in degrees) of `tries` in turn."""
     low, high = A[:, :2].min(0), A[:, :2].max(0)
-    shape = np.ceil((high - low) / GRID_M).astype(int) + 1
-    cells = np.floor((A[:, :2] - low) / GRID_M).astype(int)
+    shape = np.ceil((high - low) / grid).astype(int) + 1
+    cells = np.floor((A[:, :2] - low) / grid).astype(int)
     heights = np.full(shape, -np.inf)
     np.maximum.at(heights, (cells[:, 0], cells[:, 1]), A[:, 2])
-    centres = low + (np.stack(np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij"), -1) + 0.5) * GRID_M
+    centres = low + (np.stack(np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij"), -1) + 0.5) * grid
     outline = _inside(A[:, :2], centres.reshape(-1, 2)).reshape(shape)
     rim, base = A[:, 2].max(), A[:, 2].min()
     # where no point of A is under B (a deep floor the cameras did not see), the floor is taken
@@ -170,12 +175,12 @@ def _stood_on_map(T: np.ndarray, A: np.ndarray, B: np.ndarray, tries: list[tuple
         turned = _turn(transform_points(T, B).mean(0), Rotation.from_euler("z", yaw, degrees=True).as_matrix()) @ T
         placed = transform_points(turned, B)
         middle = placed[:, :2].mean(0)
-        half = int(np.ceil((np.abs(placed[:, :2] - middle).max() + clearance) / GRID_M))
-        offsets = (np.stack(np.meshgrid(np.arange(-half, half + 1), np.arange(-half, half + 1), indexing="ij"), -1)) * GRID_M
+        half = int(np.ceil((np.abs(placed[:, :2] - middle).max() + clearance) / grid))
+        offsets = (np.stack(np.meshgrid(np.arange(-half, half + 1), np.arange(-half, half + 1), indexing="ij"), -1)) * grid
         body = _inside(placed[:, :2] - middle, offsets.reshape(-1, 2)).reshape(offsets.shape[:2])
         if not body.any():
             return None  # B's cloud is flat from above: no footprint to stand
-        footprint = ndimage.binary_dilation(body, _disc(clearance / GRID_M))
+        footprint = ndimage.binary_dilation(body, _disc(clearance / grid))
         support = ndimage.maximum_filter(heights, footprint=footprint, mode="constant", cval=-np.inf)
         inside = ndimage.binary_erosion(outline, body, border_value=0)
         on_floor = np.where(np.isinf(support), unseen_floor, support)  # B's bottom there
@@ -201,8 +206,9 @@ def stood_in(T_B: np.ndarray, A: np.ndarray, B: np.ndarray, up: np.ndarray, upri
     """T_B turned upright (when `upright`: B's main axis along `up`, the nearer way, about B's
     middle) and moved across `up`, the least way, and along it, so that B stands on a floor of A
     clear of A's walls (the module's docstring says how): the widest clearance first, as solved;
-    then, at none, a long footprint turned about `up` (YAWS_DEG). `A`: A's cloud (world), `B`:
-    B's cloud where T_B takes it from. None when B's footprint covers no place of A's floor."""
+    then, at none, a long footprint turned about `up` (YAWS_DEG); then the same at none on cells
+    of FINE_GRID_M. `A`: A's cloud (world), `B`: B's cloud where T_B takes it from. None when
+    B's footprint covers no place of A's floor."""
     to_up = np.eye(4)
     to_up[:3, :3] = Rotation.align_vectors([[0.0, 0.0, 1.0]], [up])[0].as_matrix()
     T = to_up @ T_B
@@ -214,5 +220,7 @@ def stood_in(T_B: np.ndarray, A: np.ndarray, B: np.ndarray, up: np.ndarray, upri
     xy = transform_points(T, B)[:, :2]
     extents = np.sort(np.linalg.svd(xy - xy.mean(0), compute_uv=False))
     turns = [(0.0, yaw) for yaw in YAWS_DEG] if extents[1] > ROUND_FOOTPRINT * extents[0] else []
-    stand = _stood_on_map(T, A_up, B, [(clearance, 0.0) for clearance in CLEARANCES_M] + turns)
+    stand = _stood_on_map(T, A_up, B, [(clearance, 0.0) for clearance in CLEARANCES_M] + turns, GRID_M)
+    if stand is None:
+        stand = _stood_on_map(T, A_up, B, [(0.0, 0.0), *turns], FINE_GRID_M)
     return None if stand is None else Stand(np.linalg.inv(to_up) @ stand.T_B, stand.clearance, stand.shift)
