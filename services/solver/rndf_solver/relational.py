@@ -100,8 +100,9 @@ class SolveConfig:
     # localised and refined
     seat_hangs: bool = True
     # for a task that rests B inside A (`CompiledTask.rests_in`), every solution is stood on A's
-    # floor clear of its walls (`floors.stood_in`): solved alone, 55 in 100 bottles in boxes with
-    # dividers went through a divider or sat on it (docs/DESIGN.md "Solver"); off: as refined
+    # floor clear of its walls (`floors.stood_in`): solved alone, 11 of 20 bottles in boxes with
+    # dividers went through a divider, sat on it or stood upside down (docs/DESIGN.md "Solver");
+    # off: as refined
     stand_rests: bool = True
     seed: int = 0
 
@@ -253,6 +254,16 @@ def teach(
     return task
 
 
+def _moved(candidates: np.ndarray, placed: list) -> np.ndarray:
+    """(N, 4, 4) each candidate as seated or stood (`placed[k].T_B`), or as it was where None."""
+    return np.stack([T if p is None else p.T_B for T, p in zip(candidates, placed, strict=True)])
+
+
+def _reordered(first: np.ndarray, *arrays: np.ndarray | None) -> list[np.ndarray | None]:
+    """Each of the candidates' per-candidate arrays in the order `first` (None stays None)."""
+    return [None if a is None else a[first] for a in arrays]
+
+
 def solve(
     task: CompiledTask,
     clouds: dict[str, np.ndarray],
@@ -334,10 +345,7 @@ def solve(
             )
         seat_rank = np.array([2 if s is None else 0 if s.clear else 1 for s in seats])
         first = np.argsort(seat_rank, kind="stable")
-        candidates = np.stack([T if s is None else s.T_B for T, s in zip(candidates, seats, strict=True)])[first]
-        ranking = ranking[first]
-        penetration = penetration[first] if penetration is not None else None
-        frame_of = frame_of[first] if frame_of is not None else None
+        candidates, ranking, penetration, frame_of = _reordered(first, _moved(candidates, seats), ranking, penetration, frame_of)
         scores["squared_on_peg"] = float(seat_rank[first[0]] < 2)
         scores["seat_clear"] = float(seat_rank[first[0]] == 0)
     elif has_A and task.rests_in and cfg.stand_rests:
@@ -365,10 +373,7 @@ def solve(
             )
         timings["stand_s"] = time.perf_counter() - start
         first = np.argsort([s is None for s in stands], kind="stable")
-        candidates = np.stack([T if s is None else s.T_B for T, s in zip(candidates, stands, strict=True)])[first]
-        ranking = ranking[first]
-        penetration = penetration[first] if penetration is not None else None
-        frame_of = frame_of[first] if frame_of is not None else None
+        candidates, ranking, penetration, frame_of = _reordered(first, _moved(candidates, stands), ranking, penetration, frame_of)
         scores["stood_on_floor"] = 1.0
         scores["stand_clearance_mm"] = stands[first[0]].clearance * 1e3
         scores["stand_shift_mm"] = stands[first[0]].shift * 1e3
