@@ -171,8 +171,10 @@ def _stood_on_map(T: np.ndarray, A: np.ndarray, B: np.ndarray, tries: list[tuple
     # where no point of A is under B (a deep floor the cameras did not see), the floor is taken
     # to be UNSEEN_FLOOR_M over A's foot: B set there drops the rest of the way
     unseen_floor = base + UNSEEN_FLOOR_M
+    highest = base + 0.5 * (rim - base)  # a lowest place above this is on top of A, not in it
+    about = transform_points(T, B).mean(0)
     for clearance, yaw in tries:
-        turned = _turn(transform_points(T, B).mean(0), Rotation.from_euler("z", yaw, degrees=True).as_matrix()) @ T
+        turned = _turn(about, Rotation.from_euler("z", yaw, degrees=True).as_matrix()) @ T
         placed = transform_points(turned, B)
         middle = placed[:, :2].mean(0)
         half = int(np.ceil((np.abs(placed[:, :2] - middle).max() + clearance) / grid))
@@ -185,14 +187,14 @@ def _stood_on_map(T: np.ndarray, A: np.ndarray, B: np.ndarray, tries: list[tuple
         inside = ndimage.binary_erosion(outline, body, border_value=0)
         on_floor = np.where(np.isinf(support), unseen_floor, support)  # B's bottom there
         distance = np.linalg.norm(centres - middle, axis=-1)
-        best = _nearest_on_floor(on_floor, inside, distance, base + 0.5 * (rim - base))
+        best = _nearest_on_floor(on_floor, inside, distance, highest)
         if best is None:
             continue
         padded = np.pad(heights, half, constant_values=-np.inf)
         if not _flat(padded[best[0] : best[0] + 2 * half + 1, best[1] : best[1] + 2 * half + 1][body], support[best], unseen_floor):
             # not flat there: every place's floor judged, the nearest flat one taken
             under = np.lib.stride_tricks.sliding_window_view(padded, body.shape)[..., body]
-            best = _nearest_on_floor(on_floor, inside & _flat(under, support, unseen_floor), distance, base + 0.5 * (rim - base))
+            best = _nearest_on_floor(on_floor, inside & _flat(under, support, unseen_floor), distance, highest)
             if best is None:
                 continue
         move = np.eye(4)
