@@ -391,7 +391,7 @@ def test_a_mugs_handle_hole_is_found_from_its_cloud():
 
     for instance, yaw in ((1000, 0.0), (1041, 130.0), (1107, -75.0)):
         cloud, centre, axis, _ = _mug_cloud(instance, yaw)
-        found_centre, found_axis, _ = handle_hole(cloud)
+        found_centre, found_axis, *_ = handle_hole(cloud)
         assert np.degrees(np.arccos(abs(found_axis @ axis))) < 6.0
         error = found_centre - centre
         out = np.cross(axis, [0.0, 0.0, 1.0])  # the handle's direction, horizontal
@@ -507,7 +507,7 @@ def test_a_handle_hole_is_found_in_a_mug_in_any_pose():
     for seed in range(3):
         turn = np.eye(4)
         turn[:3, :3] = Rotation.random(random_state=seed).as_matrix()
-        found_centre, found_axis, _ = handle_hole(transform_points(turn, cloud))
+        found_centre, found_axis, *_ = handle_hole(transform_points(turn, cloud))
         assert np.linalg.norm(found_centre - transform_points(turn, centre[None])[0]) < 6e-3
         assert np.degrees(np.arccos(abs(found_axis @ (turn[:3, :3] @ axis)))) < 15.0
 
@@ -575,9 +575,98 @@ def test_the_solver_prefers_a_candidate_that_seats_clear_over_a_better_scored_on
     in_air[2, 3] += 0.3
     ranked = [in_air, _tilted_hang(at=0.03)[0], T_B]
     reply = _solve_scripted_hang(ranked, upright, SolveConfig(solutions=3))
-    assert reply.scores["seat_clear"] == 1.0
+    assert reply.scores["seat_clear"] == 1.0 and reply.scores["hung_anew"] == 0.0
     _assert_squared(reply.T_B.matrix, centre_up, axis_up)
-    assert [s.score for s in reply.solutions] == [1.2, 1.1, 1.0]
-    np.testing.assert_allclose(reply.solutions[2].T_B.matrix, in_air, atol=1e-9)
+    assert [s.score for s in reply.solutions] == [1.2, 1.0, 1.1], "the one in the air is hung anew, clear: before the one at the root"
+    _assert_squared(reply.solutions[1].T_B.matrix, centre_up, axis_up, depth=_peg_middle())
     raw = _solve_scripted_hang(ranked, upright, SolveConfig(solutions=3, seat_hangs=False))
+    np.testing.assert_allclose(raw.T_B.matrix, in_air, atol=1e-9)
+
+
+def _peg_middle() -> float:
+    """How far along the test rack's peg (from its root on the post's axis) `pegs_of` puts its
+    middle: halfway along the part seen off the post (from 1 cm + 8 mm out to the tip)."""
+    return 0.5 * ((0.01 + 0.008) / np.cos(np.radians(RISE_DEG)) + 0.12)
+
+
+def _paper_rack_cloud(instance: int, turn: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A rack of the paper's medium range (two pegs, 11-25 mm thick) as surface points at 3 mm
+    spacing, moved by `turn`: (cloud, its up, its pegs' tips (P, 3) and axes (P, 3))."""
+    import trimesh
+
+    from rndf_sim.objects import make_object
+
+    rack = make_object("rack", instance, "paper:medium")
+    points, _ = trimesh.sample.sample_surface_even(rack.mesh, 12000, radius=0.003, seed=instance)
+    pegs = [k for k in range(4) if f"peg{k}" in rack.axes]
+    tips = transform_points(turn, np.stack([rack.keypoints[f"peg{k}_tip"] for k in pegs]))
+    axes = np.stack([turn[:3, :3] @ np.asarray(rack.axes[f"peg{k}"]) for k in pegs])
+    return transform_points(turn, np.asarray(points)), turn[:3, 2], tips, axes / np.linalg.norm(axes, axis=1, keepdims=True)
+
+
+def test_every_peg_of_a_rack_is_found_on_its_whole_cloud_in_any_pose():
+    """Racks of the paper's medium range (posts 12.5-25 mm in radius, pegs as thick) standing and
+    tumbled: each peg is found once, its line through the peg's tip and along it, pointing out,
+    and the rack's up is the way its pegs rise. (Two pegs rooted side by side, as on instance
+    1001, make one part too wide for a peg: neither is found, and the solve keeps its hangs as
+    solved.)"""
+    from scipy.spatial.transform import Rotation
+
+    from rndf_solver.pegs import pegs_of
+
+    for instance in (1000, 1002, 1003):
+        for seed in (None, instance):
+            turn = np.eye(4)
+            if seed is not None:
+                turn[:3, :3] = Rotation.random(random_state=seed).as_matrix()
+            cloud, up, tips, axes = _paper_rack_cloud(instance, turn)
+            found_up, pegs = pegs_of(cloud)
+            assert found_up @ up > 0.99, (instance, seed)
+            assert len(pegs) == len(tips), (instance, seed, len(pegs))
+            for tip, axis in zip(tips, axes, strict=True):
+                off = [np.linalg.norm((tip - p.middle) - ((tip - p.middle) @ p.axis) * p.axis) for p in pegs]
+                peg = pegs[int(np.argmin(off))]
+                assert min(off) < 6e-3 and peg.axis @ axis > np.cos(np.radians(8.0)), (instance, seed)
+
+
+def test_no_peg_is_found_on_a_post_alone():
+    from rndf_solver.pegs import pegs_of
+
+    rack = _rack()
+    post = rack[np.linalg.norm(rack[:, :2], axis=1) < 0.011]
+    up, pegs = pegs_of(post)
+    assert pegs == [] and up[2] > 0.99
+
+
+def test_a_mug_hung_anew_hangs_by_its_hole_on_the_pegs_middle_with_its_handle_above_the_body():
+    """`hung_on` from the mug's cloud and its hole alone: the hole's axis along the peg (either
+    way, as asked), its centre on the peg's middle, the handle straight above the body."""
+    from rndf_solver.pegs import RackPeg, handle_hole, hung_on
+
+    cloud, *_ = _mug_cloud(1041, 40.0)
+    hole = handle_hole(cloud)
+    peg = RackPeg(np.array([0.1, 0.0, 0.3]), _rise())
+    for way in (1.0, -1.0):
+        T = hung_on(peg, np.array([0.0, 0.0, 1.0]), hole, way)
+        np.testing.assert_allclose(transform_points(T, hole.centre[None])[0], peg.middle, atol=1e-9)
+        np.testing.assert_allclose(T[:3, :3] @ hole.axis, way * _rise(), atol=1e-9)
+        out = T[:3, :3] @ hole.out
+        assert abs(out @ _rise()) < 1e-9 and out[2] > 0.85, "the handle above the body, square to the peg"
+        body = transform_points(T, cloud).mean(0)
+        assert body[2] < peg.middle[2] - 0.02, "the body hangs below the peg"
+
+
+def test_a_hang_solved_far_from_every_peg_is_hung_anew_on_the_rack_s_peg():
+    """Stage A on a rack unlike its training racks puts the task frame 7-20 cm off its pegs: the
+    one solution, 30 cm above the peg, comes back hung on the peg found on A's whole cloud,
+    squared through its hole; with `seat_hangs` off, as solved."""
+    from rndf_solver.relational import SolveConfig
+
+    T_B, upright, centre_up, axis_up = _tilted_hang()
+    in_air = T_B.copy()
+    in_air[2, 3] += 0.3
+    reply = _solve_scripted_hang([in_air], upright, SolveConfig(solutions=1))
+    assert reply.scores["squared_on_peg"] == 1.0 and reply.scores["hung_anew"] == 1.0 and reply.scores["seat_clear"] == 1.0
+    _assert_squared(reply.T_B.matrix, centre_up, axis_up, depth=_peg_middle())
+    raw = _solve_scripted_hang([in_air], upright, SolveConfig(solutions=1, seat_hangs=False))
     np.testing.assert_allclose(raw.T_B.matrix, in_air, atol=1e-9)

@@ -50,7 +50,7 @@ from rndf_protocol.messages import (
 )
 from rndf_solver.backend import DescriptorBackend
 from rndf_solver.floors import Stand, rests_in, stood_in, upright_frame, upright_in
-from rndf_solver.pegs import SEAT_POST_TILT_DEG, handle_hole, squared_on_peg
+from rndf_solver.pegs import SEAT_POST_TILT_DEG, handle_hole, seats_on_pegs, squared_on_peg
 from rndf_solver.taskfile import CompiledTask
 
 _STAGES = ThreadPoolExecutor(4, thread_name_prefix="stage-B")  # stage B beside stage A
@@ -335,7 +335,7 @@ def solve(
         # every candidate is squared; those that seat clear of the rest of A go first, then those
         # that seat at all: by energy alone, 6 in 100 upright racks' best was 22-62 mm off every
         # peg where one within 2 % of its energy seated (docs/DESIGN.md "Solver")
-        seats = [squared_on_peg(T, clouds["A"], clouds["B"], hole) for T in candidates]
+        seats, seat_rank = seats_on_pegs(candidates, clouds["A"], clouds["B"], hole)
         seated = [s for s in seats if s is not None and abs(s.axis[2]) < np.cos(np.radians(SEAT_POST_TILT_DEG))]
         if seated and not any(s.fits for s in seated):
             thinnest = min(2 * s.peg_radius for s in seated)
@@ -343,11 +343,11 @@ def solve(
                 f"no feasible placement: B's handle hole is at most {hole.span * 1e3:.0f} mm across, and every peg of A "
                 f"it would hang on is {thinnest * 1e3:.0f} mm thick or more"
             )
-        seat_rank = np.array([2 if s is None else 0 if s.clear else 1 for s in seats])
         first = np.argsort(seat_rank, kind="stable")
         candidates, ranking, penetration, frame_of = _reordered(first, _moved(candidates, seats), ranking, penetration, frame_of)
-        scores["squared_on_peg"] = float(seat_rank[first[0]] < 2)
-        scores["seat_clear"] = float(seat_rank[first[0]] == 0)
+        scores["squared_on_peg"] = float(seat_rank[first[0]] < 8)
+        scores["seat_clear"] = float(seat_rank[first[0]] % 4 < 2)
+        scores["hung_anew"] = float(seat_rank[first[0]] % 2)
     elif has_A and task.rests_in and cfg.stand_rests:
         # candidates stood on A's floor in their order until `solutions` stand; those that stand
         # go first. Under one frame (one up) stood candidates differ only by a turn about up,
