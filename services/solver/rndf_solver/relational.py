@@ -17,8 +17,9 @@ are then refined on the energy (and, optionally, a collision term keeping B's po
 and ranked by it, those close to stage B's best loss first and those that put B through A (by
 A's SDF) after all the others. Last, for a task whose demos hang B by its handle on a peg of A
 (`CompiledTask.hangs`, found when taught), every candidate that puts the handle's hole by a peg
-is squared onto it (hole along the peg, its centre on the peg's axis; `rndf_solver.pegs`), and
-those squared clear of the rest of A, then those squared at all, are ranked first. For a task
+is squared onto it (hole along the peg, its centre on the peg's axis; `rndf_solver.pegs`), one by
+none is hung anew on a peg found on A's whole cloud, and those clear of the rest of A, then
+those on a peg at all, are ranked first. For a task
 whose demos rest B inside A (`CompiledTask.rests_in`), the task frames on an A that rests on its
 base are turned upright first, and the candidates are stood on A's floor clear of its walls
 (`rndf_solver.floors`); where none stands, the solve says no feasible placement.
@@ -95,9 +96,10 @@ class SolveConfig:
     # handle (docs/DESIGN.md "Solver")
     max_penetration: float = 0.005
     # for a task that hangs B (`CompiledTask.hangs`), a solution that puts a hole in B's handle
-    # by a peg of A is squared onto that peg (`pegs.squared_on_peg`): solved alone, 15 in 100
-    # racks' pegs went through the mug's wall (docs/DESIGN.md "Solver"); off: the solutions as
-    # localised and refined
+    # by a peg of A is squared onto that peg, and one by none hung anew on a peg found on A's
+    # whole cloud (`pegs.seats_on_pegs`): solved alone, 15 in 100 racks' pegs went through the
+    # mug's wall, and on the paper's racks the hole was 7-20 cm from every peg (docs/DESIGN.md
+    # "Solver"); off: the solutions as localised and refined
     seat_hangs: bool = True
     # for a task that rests B inside A (`CompiledTask.rests_in`), every solution is stood on A's
     # floor clear of its walls (`floors.stood_in`): solved alone, 11 of 20 bottles in boxes with
