@@ -116,7 +116,9 @@ class Episode:
 def scene(task: str, seed: int, objects: dict[str, str | list[str]] | None = None) -> ResetRequest:
     """Unseen (test-split) instances of the task's two categories, A left and B right of the arm.
     `objects`: per category, a procedural family to draw from instead (e.g. "paper:hard"), or
-    the user's mesh files to take one of."""
+    the user's mesh files to take one of. An A that B hangs on is held where it stands, as a
+    rack in use is mounted and as the evaluation holds every A: half the paper's racks have no
+    base, and one standing on its post alone fell with the mug on its peg."""
     rel = relation(task)
     rng = np.random.default_rng(seed)
     specs = {}
@@ -127,10 +129,11 @@ def scene(task: str, seed: int, objects: dict[str, str | list[str]] | None = Non
         T[:3, 3] = [WORKSPACE_CENTRE[0] + rng.uniform(-0.05, 0.05), y + rng.uniform(-0.03, 0.03), TABLE_HEIGHT + 0.002]
         instance = int(rng.choice(SPLITS["test"]))  # drawn whatever the source, so a seed places the same
         source = (objects or {}).get(category, "ours")
+        held = role == "A" and rel.hangs_on_peg
         if isinstance(source, str):
-            specs[role] = ObjectSpec(category, instance, pose=Pose(T), family=source)
+            specs[role] = ObjectSpec(category, instance, pose=Pose(T), fixed=held, family=source)
         else:
-            specs[role] = ObjectSpec(category, mesh_path=str(source[instance % len(source)]), pose=Pose(T))
+            specs[role] = ObjectSpec(category, mesh_path=str(source[instance % len(source)]), pose=Pose(T), fixed=held)
     return ResetRequest(specs, seed)
 
 
