@@ -51,7 +51,7 @@ from rndf_protocol.messages import (
     transform_points,
 )
 from rndf_protocol.transport import SessionConfig, call, live_services, open_session
-from rndf_sim.objects import SPLITS
+from rndf_sim.objects import SPLITS, ObjectInstance, load_mesh_object, make_object
 from rndf_sim.task_table import relation
 from rndf_sim.world import ROBOT_BASE, TABLE_HEIGHT, WORKSPACE_CENTRE
 from rndf_solver.pegs import handle_hole, peg_line, squared_on_peg, threading_shift
@@ -113,12 +113,25 @@ class Episode:
         }
 
 
+NARROW_FOOT_M = 0.06  # the paper's racks without a base stand on 2.3-5.1 cm; ours on 10.6 cm or more, real ones 8
+
+
+def _narrow_foot(obj: ObjectInstance) -> bool:
+    """Whether the object stands on a foot (its vertices within 2 mm of its lowest) narrower
+    than NARROW_FOOT_M across."""
+    vertices = np.asarray(obj.mesh.vertices)
+    foot = vertices[vertices[:, 2] < vertices[:, 2].min() + 0.002, :2]
+    return bool(np.ptp(foot, axis=0).min() < NARROW_FOOT_M)
+
+
 def scene(task: str, seed: int, objects: dict[str, str | list[str]] | None = None) -> ResetRequest:
     """Unseen (test-split) instances of the task's two categories, A left and B right of the arm.
     `objects`: per category, a procedural family to draw from instead (e.g. "paper:hard"), or
-    the user's mesh files to take one of. An A that B hangs on is held where it stands, as a
-    rack in use is mounted and as the evaluation holds every A: half the paper's racks have no
-    base, and one standing on its post alone fell with the mug on its peg."""
+    the user's mesh files to take one of. An A that B hangs on and that stands on a foot
+    narrower than NARROW_FOOT_M (a rack on its post alone: half the paper's racks have no base)
+    is held where it stands, as such a rack in use is mounted and as the evaluation holds every
+    A: free, they fell with the mug on the peg. Every other A is free (held, our racks hung 4
+    fewer mugs of 40: the hand's bumps no longer settle them)."""
     rel = relation(task)
     rng = np.random.default_rng(seed)
     specs = {}
@@ -129,11 +142,13 @@ def scene(task: str, seed: int, objects: dict[str, str | list[str]] | None = Non
         T[:3, 3] = [WORKSPACE_CENTRE[0] + rng.uniform(-0.05, 0.05), y + rng.uniform(-0.03, 0.03), TABLE_HEIGHT + 0.002]
         instance = int(rng.choice(SPLITS["test"]))  # drawn whatever the source, so a seed places the same
         source = (objects or {}).get(category, "ours")
-        held = role == "A" and rel.hangs_on_peg
         if isinstance(source, str):
+            held = role == "A" and rel.hangs_on_peg and _narrow_foot(make_object(category, instance, source))
             specs[role] = ObjectSpec(category, instance, pose=Pose(T), fixed=held, family=source)
         else:
-            specs[role] = ObjectSpec(category, mesh_path=str(source[instance % len(source)]), pose=Pose(T), fixed=held)
+            mesh = str(source[instance % len(source)])
+            held = role == "A" and rel.hangs_on_peg and _narrow_foot(load_mesh_object(mesh, category))
+            specs[role] = ObjectSpec(category, mesh_path=mesh, pose=Pose(T), fixed=held)
     return ResetRequest(specs, seed)
 
 

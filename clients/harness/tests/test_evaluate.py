@@ -406,11 +406,13 @@ def test_eval_refuses_weights_that_the_method_would_not_use():
         _run_eval(args)
 
 
-def test_a_demo_scene_holds_the_rack_a_mug_hangs_on_and_leaves_other_As_free():
-    """A paper rack standing on its post alone fell over with the mug on its peg: the A a task
-    hangs B on is held, as the evaluation holds it; a mug a bowl goes on, and every B, are free."""
+def test_a_demo_scene_holds_a_rack_on_its_post_alone_and_leaves_other_As_free():
+    """A paper rack standing on its post alone fell over with the mug on its peg: such a rack is
+    held, as the evaluation holds it; our racks (on a base), a mug a bowl goes on, and every B
+    are free."""
     from rndf_harness.demo import scene
 
-    racks = scene("mug_on_rack", 0, {"rack": "paper:easy"}).objects
-    assert racks["A"].fixed and racks["A"].family == "paper:easy" and not racks["B"].fixed
+    baseless = scene("mug_on_rack", 0, {"rack": "paper:easy"}).objects
+    assert baseless["A"].fixed and baseless["A"].family == "paper:easy" and not baseless["B"].fixed
+    assert not any(spec.fixed for seed in range(3) for spec in scene("mug_on_rack", seed).objects.values())
     assert not any(spec.fixed for spec in scene("bowl_on_mug", 0).objects.values())
