@@ -130,8 +130,8 @@ def scene(task: str, seed: int, objects: dict[str, str | list[str]] | None = Non
     the user's mesh files to take one of. An A that B hangs on and that stands on a foot
     narrower than NARROW_FOOT_M (a rack on its post alone: half the paper's racks have no base)
     is held where it stands, as such a rack in use is mounted and as the evaluation holds every
-    A: free, they fell with the mug on the peg. Every other A is free (held, our racks hung 4
-    fewer mugs of 40: the hand's bumps no longer settle them)."""
+    A: free, they fell with the mug on the peg. Every other A is free (held, our racks hung 31
+    of 40 mugs against 35 free)."""
     rel = relation(task)
     rng = np.random.default_rng(seed)
     specs = {}
