@@ -53,7 +53,7 @@ from rndf_protocol.messages import (
 from rndf_protocol.transport import SessionConfig, call, live_services, open_session
 from rndf_sim.objects import SPLITS, ObjectInstance, load_mesh_object, make_object
 from rndf_sim.task_table import relation
-from rndf_sim.world import ROBOT_BASE, TABLE_HEIGHT, WORKSPACE_CENTRE
+from rndf_sim.world import ROBOT_BASE, TABLE_HEIGHT, WORKSPACE_CENTRE, foot
 from rndf_solver.pegs import handle_hole, peg_line, squared_on_peg, threading_shift
 
 
@@ -117,11 +117,8 @@ NARROW_FOOT_M = 0.06  # the paper's racks without a base stand on 2.3-5.1 cm; ou
 
 
 def _narrow_foot(obj: ObjectInstance) -> bool:
-    """Whether the object stands on a foot (its vertices within 2 mm of its lowest) narrower
-    than NARROW_FOOT_M across."""
-    vertices = np.asarray(obj.mesh.vertices)
-    foot = vertices[vertices[:, 2] < vertices[:, 2].min() + 0.002, :2]
-    return bool(np.ptp(foot, axis=0).min() < NARROW_FOOT_M)
+    """Whether the object stands on a `foot` narrower than NARROW_FOOT_M across."""
+    return bool(np.ptp(foot(obj), axis=0).min() < NARROW_FOOT_M)
 
 
 def scene(task: str, seed: int, objects: dict[str, str | list[str]] | None = None) -> ResetRequest:

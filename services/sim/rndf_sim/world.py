@@ -126,16 +126,21 @@ def _write_parts(parts: list, path: Path) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
+def foot(obj: ObjectInstance, contact_m: float = 0.002) -> np.ndarray:
+    """(K, 2): where the object, upright on a table, stands on it (the xy of its vertices within
+    `contact_m` of its lowest)."""
+    vertices = np.asarray(obj.mesh.vertices)
+    return vertices[vertices[:, 2] < vertices[:, 2].min() + contact_m, :2]
+
+
 def stands(obj: ObjectInstance, contact_m: float = 0.002) -> bool:
     """Whether the object, upright on a table, would stay up: its centre of mass over the hull of
-    what it stands on (its vertices within `contact_m` of its lowest)."""
+    what it stands on (`foot`)."""
     from scipy.spatial import ConvexHull, QhullError
 
-    vertices = np.asarray(obj.mesh.vertices)
-    foot = vertices[vertices[:, 2] < vertices[:, 2].min() + contact_m, :2]
     com = obj.mesh.center_mass if obj.mesh.is_volume else obj.mesh.centroid
     try:
-        hull = ConvexHull(foot)
+        hull = ConvexHull(foot(obj, contact_m))
     except QhullError:  # fewer than three points, or all on a line: it stands on an edge
         return False
     return bool(np.all(hull.equations[:, :2] @ com[:2] + hull.equations[:, 2] <= 0))

@@ -455,8 +455,9 @@ def seats_on_pegs(candidates: np.ndarray, A: np.ndarray, B: np.ndarray, hole: Ho
     def well(seat: Seat) -> bool:
         return seat.clear and float((transform_points(seat.T_B, B) @ up).min()) >= foot + HANG_ABOVE_FOOT_M
 
-    hangs = [(p, seat) for p in pegs for way in (1.0, -1.0) if (seat := squared_on_peg(hung_on(p, up, hole, way), A, B, hole))]
-    hangs_well = [well(seat) for _, seat in hangs]
+    # (peg, its hang, whether that hangs well) for each found peg and way along it: made once,
+    # and only once a candidate needs it (on our racks every candidate is by a found peg)
+    hangs: list[tuple[RackPeg, Seat, bool]] | None = None
     seats: list[Seat | None] = []
     ranks = []
     for T in candidates:
@@ -464,11 +465,15 @@ def seats_on_pegs(candidates: np.ndarray, A: np.ndarray, B: np.ndarray, hole: Ho
         if seat is not None and (not pegs or _on_found_peg(seat, hole, pegs)):
             seats.append(seat)
             ranks.append(2 * (not well(seat)))
-        elif hangs:
+            continue
+        if hangs is None:
+            made = ((p, squared_on_peg(hung_on(p, up, hole, way), A, B, hole)) for p in pegs for way in (1.0, -1.0))
+            hangs = [(p, hung, well(hung)) for p, hung in made if hung is not None]
+        if hangs:
             centre = transform_points(T, hole.centre[None])[0]
-            k = min(range(len(hangs)), key=lambda k: (not hangs_well[k], float(np.linalg.norm(centre - hangs[k][0].middle))))
-            seats.append(hangs[k][1])
-            ranks.append(2 * (not hangs_well[k]) + 1)
+            _, hung, hangs_well = min(hangs, key=lambda h: (not h[2], float(np.linalg.norm(centre - h[0].middle))))
+            seats.append(hung)
+            ranks.append(2 * (not hangs_well) + 1)
         else:
             seats.append(seat)
             ranks.append(8 if seat is None else 4 + 2 * (not well(seat)))
