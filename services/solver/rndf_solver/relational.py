@@ -334,9 +334,10 @@ def solve(
         penetration = refined.penetration[order] if measured else None
         frame_of = frame_of[refined.order[order]] if known else None
     if pending_hole is not None and (hole := pending_hole.result()) is not None:
-        # every candidate is squared; those that seat clear of the rest of A go first, then those
-        # that seat at all: by energy alone, 6 in 100 upright racks' best was 22-62 mm off every
-        # peg where one within 2 % of its energy seated (docs/DESIGN.md "Solver")
+        # every candidate is squared, or hung anew where it is by no peg found (`seats_on_pegs`
+        # ranks them); those clear of the rest of A go first, then those on a peg at all: by
+        # energy alone, 6 in 100 upright racks' best was 22-62 mm off every peg where one within
+        # 2 % of its energy seated (docs/DESIGN.md "Solver")
         seats, seat_rank = seats_on_pegs(candidates, clouds["A"], clouds["B"], hole)
         seated = [s for s in seats if s is not None and abs(s.axis[2]) < np.cos(np.radians(SEAT_POST_TILT_DEG))]
         if seated and not any(s.fits for s in seated):
